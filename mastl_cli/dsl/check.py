@@ -180,7 +180,7 @@ class _Checker:
         rounded = round(value)
         if abs(value - rounded) > 1e-9 * max(1.0, abs(value)):
             raise self.error(f"{what} must be a whole number of plan steps, not "
-                             f"{s.format_number(value)}", node.span)
+                             f"{value:.6g}", node.span)
         if rounded < minimum:
             raise self.error(f"{what} must be at least {minimum}, not {rounded}", node.span)
         return int(rounded)

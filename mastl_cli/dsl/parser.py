@@ -162,12 +162,11 @@ def _parser() -> Lark:
                 maybe_placeholders=False)
 
 
-# Common mistakes, each shown by examples that end in the offending token (lark matches the
-# parser state of a real error against the state these examples fail in).
+# Common mistakes, each shown by examples that end in the offending token. A real error gets
+# the label of the example that fails in the same parser state on the same kind of token.
 _LABELLED_EXAMPLES = {
     "a time interval needs two bounds, like [0, 5]": [
         "spec = eventually[0] in(A)",
-        "spec = always[1 in(A)",
         "spec = in(A) until[0] in(B)",
     ],
     "comparisons do not chain; write 0 <= x and x <= 1": [
@@ -196,15 +195,43 @@ _LABELLED_EXAMPLES = {
     "plan settings are written name = value, like: plan length = 15, interval = 20": [
         "plan 15",
         "plan length 15",
-        "plan length = 15 interval = 20",
     ],
 }
+
+def _error_key(error: lark.exceptions.UnexpectedInput):
+    """Where the parser stood (top LALR state; the stack below varies with what came before)."""
+    token = getattr(error, "token", None)
+    state = getattr(error, "state", None)
+    position = getattr(state, "position", None)
+    return position, token.type if token is not None else "$END"
+
+
+@lru_cache(maxsize=1)
+def _label_table() -> dict:
+    table = {}
+    for label, examples in _LABELLED_EXAMPLES.items():
+        for example in examples:
+            try:
+                _parser().parse(example)
+            except lark.exceptions.UnexpectedInput as error:
+                table.setdefault(_error_key(error), label)
+    return table
+
 
 _TOKEN_WORDS = {"NAME": "a name", "NUMBER": "a number",
                 "COMPARATOR": "a comparison (>=, <=, >, <)", "$END": "the end of the file"}
 _EXPRESSION_STARTS = {"NAME", "NUMBER", "LPAR", "TRUE", "FALSE", "IN", "NOT", "EVENTUALLY",
                       "ALWAYS", "MINUS"}
 _STATEMENT_STARTS = {"CONST", "LET", "PLAN", "REGION", "SPEC"}
+
+
+@lru_cache(maxsize=1)
+def _operator_terminals() -> frozenset[str]:
+    """Terminal names of the binary operators (lark names '->' itself)."""
+    operators = {"and", "or", "until", "->", "+", "-", "*", "/"}
+    names = {t.name for t in _parser().terminals
+             if t.pattern.type == "str" and t.pattern.value in operators}
+    return frozenset(names | {"COMPARATOR"})
 
 
 def _describe_expected(expected: set[str]) -> str:
@@ -214,10 +241,16 @@ def _describe_expected(expected: set[str]) -> str:
     if _EXPRESSION_STARTS <= names:
         names -= _EXPRESSION_STARTS
         words.append("an expression")
+    if names & {"RPAR", "RSQB", "COMMA"}:
+        # inside brackets a new statement cannot start; LALR's merged lookaheads still list it
+        names -= _STATEMENT_STARTS | {"$END"}
     if _STATEMENT_STARTS <= names:
         names -= _STATEMENT_STARTS
         words.append("a statement (const, let, plan, region or spec)")
-    for name in sorted(names):
+    operators = names & _operator_terminals()
+    if len(operators) >= 3:
+        names -= operators
+    for name in sorted(names, key=lambda n: (n not in ("RPAR", "RSQB", "COMMA"), n)):
         if name in _TOKEN_WORDS:
             words.append(_TOKEN_WORDS[name])
             continue
@@ -227,6 +260,8 @@ def _describe_expected(expected: set[str]) -> str:
             words.append(name)
             continue
         words.append(f"'{pattern.value}'" if pattern.type == "str" else name.lower())
+    if len(operators) >= 3:
+        words.append("an operator")
     if not words:
         return ""
     if len(words) == 1:
@@ -263,19 +298,20 @@ def parse(text: str, filename: str = "<spec>") -> ast.File:
         hint = ""
         if char in "&|!":
             hint = "write logic with the words and, or, not"
-        elif error.allowed:
-            hint = _describe_expected(set(error.allowed))
+
         raise SpecSyntaxError(f"unexpected character {char!r}", span, filename, text,
                               hint) from None
     except lark.exceptions.UnexpectedInput as error:
         token = getattr(error, "token", None)
         at_end = token is None or token.type == "$END"
         span = _end_span(text) if at_end else _token_span(token)
-        label = error.match_examples(_parser().parse, _LABELLED_EXAMPLES, use_accepts=True)
+        label = _label_table().get(_error_key(error))
         message = f"unexpected {_describe_token(token) if token is not None else 'end of file'}"
         if at_end:
             message = "unexpected end of the file"
-        hint = label or _describe_expected(set(getattr(error, "expected", ()) or ()))
+        # accepts: what the parser really takes here; expected: LALR's merged lookaheads
+        possible = getattr(error, "accepts", None) or getattr(error, "expected", ())
+        hint = label or _describe_expected(set(possible))
         raise SpecSyntaxError(message, span, filename, text, hint) from None
     except lark.exceptions.VisitError as error:  # only a bug in _ToAst can get here
         raise error.orig_exc from None

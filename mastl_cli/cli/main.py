@@ -1,0 +1,11 @@
+"""Console entry point `mastl`."""
+
+from mastl_cli.cli.app import app
+
+
+def main() -> None:
+    app(prog_name="mastl")
+
+
+if __name__ == "__main__":
+    main()
