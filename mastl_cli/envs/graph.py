@@ -1,0 +1,106 @@
+"""The graph each agent sees, with fixed shapes for every env.
+
+Each agent is a receiver with K + 1 + n_rays incoming edge slots in a fixed order:
+[K nearest neighbours within the sensing radius | its own goal | n_rays LiDAR hits]. A GNN
+attends over axis 1 of `edge_features`, masking with `edge_mask`, so its cost is linear in N.
+Choosing the K nearest needs all N^2 pairwise distances (1M floats at N = 1024).
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from mastl_cli.envs.lidar import lidar_scan
+from mastl_cli.envs.world import EnvState, WorldParams
+
+AGENT, GOAL, LIDAR_HIT = 0, 1, 2
+N_NODE_TYPES = 3
+
+
+class Graph(NamedTuple):
+    """Incoming edges per receiving agent in slot order [neighbours | goal | LiDAR hits]."""
+
+    edge_features: Array  # [N, K+1+n_rays, E] sender embedding - receiver embedding; 0 if masked
+    edge_mask: Array  # [N, K+1+n_rays] bool
+    sender_types: Array  # [N, K+1+n_rays, N_NODE_TYPES] one-hot of AGENT, GOAL, LIDAR_HIT
+    neighbour_indices: Array  # [N, K] sending agent; the receiver itself in masked slots
+    lidar_hits: Array  # [N, n_rays, 2] hit points (at the sensing radius where nothing is hit)
+
+    @property
+    def neighbour_features(self) -> Array:
+        return self.edge_features[:, : self._n_neighbours]
+
+    @property
+    def neighbour_mask(self) -> Array:
+        return self.edge_mask[:, : self._n_neighbours]
+
+    @property
+    def goal_features(self) -> Array:
+        return self.edge_features[:, self._n_neighbours]
+
+    @property
+    def lidar_features(self) -> Array:
+        return self.edge_features[:, self._n_neighbours + 1:]
+
+    @property
+    def lidar_mask(self) -> Array:
+        return self.edge_mask[:, self._n_neighbours + 1:]
+
+    @property
+    def _n_neighbours(self) -> int:
+        return self.neighbour_indices.shape[-1]
+
+
+def build_graph(state: EnvState, params: WorldParams,
+                edge_embedding: Callable[[Array], Array]) -> Graph:
+    """Graph of `state`; edge features are differences of `edge_embedding(agents)` rows [N, E].
+
+    Goals and LiDAR hits are static points: their embedding is [x, y, 0, ...], i.e. the state of
+    a node at that position with zero velocity.
+    """
+    agents = state.agents
+    n_agents = agents.shape[0]
+    n_neighbours = params.max_neighbours
+    positions = agents[:, :2]
+    receiver = edge_embedding(agents)
+    edge_dim = receiver.shape[1]
+    sensing_sq = params.sensing_radius**2
+
+    gaps_sq = jnp.sum((positions[None, :, :] - positions[:, None, :]) ** 2, axis=-1)
+    gaps_sq = jnp.where(jnp.eye(n_agents, dtype=bool), jnp.inf, gaps_sq)
+    # top_k needs at least K candidates; teams smaller than K + 1 get never-chosen padding.
+    padding = max(n_neighbours - n_agents, 0)
+    gaps_sq = jnp.pad(gaps_sq, ((0, 0), (0, padding)), constant_values=jnp.inf)
+    negative_gaps_sq, indices = jax.lax.top_k(-gaps_sq, n_neighbours)
+    neighbour_mask = -negative_gaps_sq < sensing_sq
+    self_index = jnp.arange(n_agents)[:, None]
+    neighbour_indices = jnp.where(neighbour_mask, indices, self_index)
+    neighbour_features = receiver[neighbour_indices] - receiver[:, None, :]
+
+    goal_features = _static_point_embedding(state.goals, edge_dim) - receiver
+
+    scan = lidar_scan(positions, state.obstacles, params.n_rays, params.sensing_radius)
+    lidar_features = (_static_point_embedding(scan.hit_points, edge_dim)
+                      - receiver[:, None, :])
+    lidar_mask = scan.distances < params.sensing_radius
+
+    edge_features = jnp.concatenate(
+        [neighbour_features, goal_features[:, None, :], lidar_features], axis=1)
+    edge_mask = jnp.concatenate(
+        [neighbour_mask, jnp.ones((n_agents, 1), dtype=bool), lidar_mask], axis=1)
+    slot_types = jnp.array([AGENT] * n_neighbours + [GOAL] + [LIDAR_HIT] * params.n_rays)
+    sender_types = jnp.broadcast_to(jax.nn.one_hot(slot_types, N_NODE_TYPES, dtype=agents.dtype),
+                                    (n_agents, slot_types.shape[0], N_NODE_TYPES))
+    return Graph(edge_features=jnp.where(edge_mask[..., None], edge_features, 0.0),
+                 edge_mask=edge_mask, sender_types=sender_types,
+                 neighbour_indices=neighbour_indices.astype(jnp.int32),
+                 lidar_hits=scan.hit_points)
+
+
+def _static_point_embedding(points: Array, edge_dim: int) -> Array:
+    zeros = jnp.zeros(points.shape[:-1] + (edge_dim - 2,), dtype=points.dtype)
+    return jnp.concatenate([points, zeros], axis=-1)

@@ -1,0 +1,45 @@
+"""LiDAR: rays from each agent against every obstacle side, vectorised over agents, rays, sides."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from jax import Array
+
+from mastl_cli.envs.geometry import cross_2d
+from mastl_cli.envs.obstacles import Obstacles, obstacle_edges
+
+
+class LidarScan(NamedTuple):
+    distances: Array  # [N, n_rays] distance to the nearest hit, max_range where nothing is hit
+    hit_points: Array  # [N, n_rays, 2] position + distance * direction (at max range if no hit)
+
+
+def ray_directions(n_rays: int) -> Array:
+    """[n_rays, 2] unit vectors at angles 2 pi k / n_rays."""
+    angles = jnp.arange(n_rays) * (2 * jnp.pi / n_rays)
+    return jnp.stack([jnp.cos(angles), jnp.sin(angles)], axis=-1)
+
+
+def lidar_scan(positions: Array, obstacles: Obstacles, n_rays: int, max_range: float) -> LidarScan:
+    """Cast n_rays rays of length max_range from each of the [N, 2] positions.
+
+    Ray p + t d meets side a + s (b - a) where t = (a - p) x e / (d x e) and
+    s = (a - p) x d / (d x e), with e = b - a; a hit needs t >= 0 and 0 <= s <= 1. Rays parallel
+    to a side never count as hitting it. Memory is N * n_rays * 4M floats.
+    """
+    directions = ray_directions(n_rays)
+    starts, ends = obstacle_edges(obstacles)
+    sides = (ends - starts)[None, None, :, :]  # [1, 1, S, 2]
+    to_start = starts[None, None, :, :] - positions[:, None, None, :]  # [N, 1, S, 2]
+    ray = directions[None, :, None, :]  # [1, R, 1, 2]
+    denominator = cross_2d(ray, sides)  # [1, R, S]
+    parallel = denominator == 0
+    safe_denominator = jnp.where(parallel, 1.0, denominator)
+    along_ray = cross_2d(to_start, sides) / safe_denominator  # [N, R, S]
+    along_side = cross_2d(to_start, ray) / safe_denominator
+    hit = ~parallel & (along_ray >= 0) & (along_side >= 0) & (along_side <= 1)
+    distances = jnp.min(along_ray, axis=-1, initial=max_range, where=hit)
+    hit_points = positions[:, None, :] + distances[..., None] * directions[None, :, :]
+    return LidarScan(distances=distances, hit_points=hit_points)
