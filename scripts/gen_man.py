@@ -17,7 +17,7 @@ from mastl_cli import __version__
 from mastl_cli.cli.app import app
 
 MAN_DIR = Path(__file__).resolve().parent.parent / "man"
-HAND_WRITTEN = {"mastl-spec.5"}  # the language reference is prose, kept by hand
+HAND_WRITTEN = {"mastl-spec.5", "mastl-plan.5"}  # file formats: prose, kept by hand
 
 
 def _roff(text: str) -> str:
@@ -84,7 +84,8 @@ def render_pages() -> dict[str, str]:
     root_ctx = typer.Context(root, info_name="mastl", **root.context_settings)
     names = sorted(root.list_commands(root_ctx))
     pages = {"mastl.1": _page("mastl", root, root_ctx,
-                              [(f"mastl-{name}", 1) for name in names] + [("mastl-spec", 5)])}
+                              [(f"mastl-{name}", 1) for name in names]
+                              + [("mastl-spec", 5), ("mastl-plan", 5)])}
     for name in names:
         command = root.get_command(root_ctx, name)
         ctx = typer.Context(command, info_name=name, parent=root_ctx)

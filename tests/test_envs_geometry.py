@@ -94,11 +94,12 @@ def test_safety_helpers_flag_collisions_and_obstacle_contact():
     agents = jnp.array([[0.0, 0.0], [0.09, 0.0], [1.0, 0.0], [1.72, 2.0], [1.6, 2.6],
                         [2.0, 2.2]])
     state = EnvState(agents=agents, goals=agents, obstacles=obstacles)
-    np.testing.assert_allclose(min_agent_distance(state)[:3], [0.09, 0.09, 0.91], atol=1e-6)
+    np.testing.assert_allclose(min_agent_distance(state, params)[:3], [0.09, 0.09, np.inf],
+                               atol=1e-6)  # the third's nearest is 0.91 away, beyond sensing
     np.testing.assert_allclose(min_obstacle_distance(state)[3:],
                                [0.03, math.hypot(0.15, 0.1), -0.25], atol=1e-6)
     np.testing.assert_array_equal(is_unsafe(state, params),
                                   [True, True, False, True, False, True])
     alone = EnvState(agents[:1], agents[:1], Obstacles(*(x[:0] for x in obstacles)))
-    assert np.isinf(min_agent_distance(alone)).all()
+    assert np.isinf(min_agent_distance(alone, params)).all()
     assert np.isinf(min_obstacle_distance(alone)).all()

@@ -1,4 +1,5 @@
-"""The K-nearest graph against a brute-force neighbour search in NumPy."""
+"""The K-nearest graph against a brute-force neighbour search in NumPy; 400 agents take the
+cell-list search (see mastl_cli.envs.neighbours), the smaller teams the dense one."""
 
 import dataclasses
 
@@ -28,10 +29,10 @@ def random_state(name, seed, n_agents, area_size):
 
 
 @pytest.mark.parametrize("name,n_agents,area_size", [
-    ("si", 40, 1.5), ("di", 40, 1.5), ("dubins", 40, 1.5), ("si", 3, 0.5)])
+    ("si", 40, 1.5), ("di", 40, 1.5), ("dubins", 40, 1.5), ("si", 3, 0.5), ("di", 400, 7.0)])
 def test_graph_matches_brute_force_neighbour_search(name, n_agents, area_size):
     env = get_env(name)
-    params = env.params
+    params = dataclasses.replace(env.params, area_size=area_size)
     k, radius = params.max_neighbours, params.sensing_radius
     state = random_state(name, seed=n_agents, n_agents=n_agents, area_size=area_size)
     graph = jax.jit(env.graph)(state, params)
@@ -41,21 +42,23 @@ def test_graph_matches_brute_force_neighbour_search(name, n_agents, area_size):
     edge_dim = embedding.shape[1]
     n_slots = k + 1 + params.n_rays
     assert graph.edge_features.shape == (n_agents, n_slots, edge_dim)
+    neighbour_mask = np.asarray(graph.neighbour_mask)
+    neighbour_indices = np.asarray(graph.neighbour_indices)
     capped = 0
     for i in range(n_agents):
         distances = np.linalg.norm(agents[:, :2] - agents[i, :2], axis=1)
         in_range = [j for j in np.argsort(distances) if j != i and distances[j] < radius]
         capped += len(in_range) > k
         expected = in_range[:k]
-        mask = np.asarray(graph.neighbour_mask[i])
-        assert sorted(np.asarray(graph.neighbour_indices[i])[mask]) == sorted(expected)
-        np.testing.assert_array_equal(np.asarray(graph.neighbour_indices[i])[~mask], i)
-        features = np.asarray(graph.neighbour_features[i])
-        for slot in np.flatnonzero(mask):
-            j = int(graph.neighbour_indices[i, slot])
-            np.testing.assert_allclose(features[slot], embedding[j] - embedding[i], atol=1e-6)
-        np.testing.assert_array_equal(features[~mask], 0.0)
+        mask = neighbour_mask[i]
+        assert sorted(neighbour_indices[i][mask]) == sorted(expected)
+        np.testing.assert_array_equal(neighbour_indices[i][~mask], i)
     assert capped > 0 or n_agents <= k
+    features = np.asarray(graph.neighbour_features)
+    expected_features = embedding[neighbour_indices] - embedding[:, None, :]
+    np.testing.assert_allclose(features[neighbour_mask], expected_features[neighbour_mask],
+                               atol=1e-6)
+    np.testing.assert_array_equal(features[~neighbour_mask], 0.0)
 
     goal_embedding = np.zeros((n_agents, edge_dim))
     goal_embedding[:, :2] = np.asarray(state.goals)

@@ -9,6 +9,8 @@ from typer.core import TyperGroup
 
 from mastl_cli import __version__
 from mastl_cli.cli.compile_cmd import compile_command
+from mastl_cli.cli.render_cmd import render_command
+from mastl_cli.cli.simulate_cmd import simulate_command
 from mastl_cli.errors import MastlError, SpecError
 
 USAGE_ERROR_EXIT_CODE = 2
@@ -55,3 +57,5 @@ def _root(version: bool = typer.Option(False, "--version", callback=_show_versio
 
 
 app.command("compile")(compile_command)
+app.command("simulate")(simulate_command)
+app.command("render")(render_command)

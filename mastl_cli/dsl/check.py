@@ -235,7 +235,7 @@ class _Checker:
             raise self.error(f"{what} must be a pair like (0, 0)", node.span)
         return self.constant(node.first, scope), self.constant(node.second, scope)
 
-    def plan(self, node: ast.PlanDef, scope: _Scope) -> s.Plan:
+    def plan(self, node: ast.PlanDef, scope: _Scope) -> s.PlanSettings:
         values: dict[str, int] = {}
         for setting in node.settings:
             if setting.name not in _PLAN_SETTINGS:
@@ -248,7 +248,7 @@ class _Checker:
             if name not in values:
                 raise self.error(f"the plan needs '{name}'", node.span,
                                  "write: plan length = 15, interval = 20")
-        return s.Plan(values["length"], values["interval"])
+        return s.PlanSettings(values["length"], values["interval"])
 
     def file(self, tree: ast.File) -> s.Spec:
         later = {}

@@ -153,7 +153,7 @@ class Until(Formula):
 
 
 @dataclass(frozen=True)
-class Plan:
+class PlanSettings:
     """`plan length = T, interval = k`: waypoints 0..T, k env steps between waypoints."""
 
     length: int
@@ -163,7 +163,7 @@ class Plan:
 @dataclass(frozen=True)
 class Spec:
     formula: Formula
-    plan: Plan
+    plan: PlanSettings
     regions: tuple[Region, ...]
     constants: tuple[tuple[str, float], ...]
     source: str = field(repr=False)

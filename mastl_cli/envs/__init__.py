@@ -9,6 +9,7 @@ from mastl_cli.envs.double_integrator import DoubleIntegratorParams
 from mastl_cli.envs.dubins_car import DubinsCarParams
 from mastl_cli.envs.graph import AGENT, GOAL, LIDAR_HIT, N_NODE_TYPES, Graph, build_graph
 from mastl_cli.envs.lidar import LidarScan, lidar_scan
+from mastl_cli.envs.neighbours import Neighbours, nearest_neighbours
 from mastl_cli.envs.obstacles import Obstacles, sample_obstacles, signed_distance_to_obstacles
 from mastl_cli.envs.registry import ENVS, Env, get_env
 from mastl_cli.envs.safety import is_unsafe, min_agent_distance, min_obstacle_distance
@@ -17,8 +18,8 @@ from mastl_cli.envs.world import EnvConfigError, EnvState, WorldParams
 
 __all__ = [
     "AGENT", "ENVS", "GOAL", "LIDAR_HIT", "N_NODE_TYPES", "DoubleIntegratorParams",
-    "DubinsCarParams", "Env", "EnvConfigError", "EnvState", "Graph", "LidarScan", "Obstacles",
-    "SingleIntegratorParams", "WorldParams", "build_graph", "get_env", "is_unsafe", "lidar_scan",
-    "min_agent_distance", "min_obstacle_distance", "sample_obstacles",
-    "signed_distance_to_obstacles",
+    "DubinsCarParams", "Env", "EnvConfigError", "EnvState", "Graph", "LidarScan", "Neighbours",
+    "Obstacles", "SingleIntegratorParams", "WorldParams", "build_graph", "get_env", "is_unsafe",
+    "lidar_scan", "min_agent_distance", "min_obstacle_distance", "nearest_neighbours",
+    "sample_obstacles", "signed_distance_to_obstacles",
 ]

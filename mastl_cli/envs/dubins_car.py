@@ -11,7 +11,7 @@ from jax import Array
 from mastl_cli.envs.geometry import safe_norm, wrap_angle
 from mastl_cli.envs.world import WorldParams
 
-STATE_DIM = 4
+STATE_NAMES = ("x", "y", "theta", "v")
 ACTION_DIM = 2
 
 

@@ -3,7 +3,8 @@
 Each agent is a receiver with K + 1 + n_rays incoming edge slots in a fixed order:
 [K nearest neighbours within the sensing radius | its own goal | n_rays LiDAR hits]. A GNN
 attends over axis 1 of `edge_features`, masking with `edge_mask`, so its cost is linear in N.
-Choosing the K nearest needs all N^2 pairwise distances (1M floats at N = 1024).
+Large teams find their K nearest through a cell list, so building the graph is linear in N too
+(see `mastl_cli.envs.neighbours`).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from mastl_cli.envs.lidar import lidar_scan
+from mastl_cli.envs.neighbours import nearest_neighbours
 from mastl_cli.envs.world import EnvState, WorldParams
 
 AGENT, GOAL, LIDAR_HIT = 0, 1, 2
@@ -68,18 +70,9 @@ def build_graph(state: EnvState, params: WorldParams,
     positions = agents[:, :2]
     receiver = edge_embedding(agents)
     edge_dim = receiver.shape[1]
-    sensing_sq = params.sensing_radius**2
-
-    gaps_sq = jnp.sum((positions[None, :, :] - positions[:, None, :]) ** 2, axis=-1)
-    gaps_sq = jnp.where(jnp.eye(n_agents, dtype=bool), jnp.inf, gaps_sq)
-    # top_k needs at least K candidates; teams smaller than K + 1 get never-chosen padding.
-    padding = max(n_neighbours - n_agents, 0)
-    gaps_sq = jnp.pad(gaps_sq, ((0, 0), (0, padding)), constant_values=jnp.inf)
-    negative_gaps_sq, indices = jax.lax.top_k(-gaps_sq, n_neighbours)
-    neighbour_mask = -negative_gaps_sq < sensing_sq
-    self_index = jnp.arange(n_agents)[:, None]
-    neighbour_indices = jnp.where(neighbour_mask, indices, self_index)
-    neighbour_features = receiver[neighbour_indices] - receiver[:, None, :]
+    neighbours = nearest_neighbours(positions, params.sensing_radius, n_neighbours,
+                                    params.area_size)
+    neighbour_features = receiver[neighbours.indices] - receiver[:, None, :]
 
     goal_features = _static_point_embedding(state.goals, edge_dim) - receiver
 
@@ -91,13 +84,13 @@ def build_graph(state: EnvState, params: WorldParams,
     edge_features = jnp.concatenate(
         [neighbour_features, goal_features[:, None, :], lidar_features], axis=1)
     edge_mask = jnp.concatenate(
-        [neighbour_mask, jnp.ones((n_agents, 1), dtype=bool), lidar_mask], axis=1)
+        [neighbours.mask, jnp.ones((n_agents, 1), dtype=bool), lidar_mask], axis=1)
     slot_types = jnp.array([AGENT] * n_neighbours + [GOAL] + [LIDAR_HIT] * params.n_rays)
     sender_types = jnp.broadcast_to(jax.nn.one_hot(slot_types, N_NODE_TYPES, dtype=agents.dtype),
                                     (n_agents, slot_types.shape[0], N_NODE_TYPES))
     return Graph(edge_features=jnp.where(edge_mask[..., None], edge_features, 0.0),
                  edge_mask=edge_mask, sender_types=sender_types,
-                 neighbour_indices=neighbour_indices.astype(jnp.int32),
+                 neighbour_indices=neighbours.indices,
                  lidar_hits=scan.hit_points)
 
 

@@ -20,12 +20,16 @@ class Env:
 
     name: str
     params: WorldParams
-    state_dim: int
+    state_names: tuple[str, ...]  # columns of an agent's state; x and y first
     action_dim: int
     dynamics: Callable[[Array, Array, WorldParams], Array]  # agents [N, D], actions [N, A]
     clip_action: Callable[[Array, WorldParams], Array]
     reference_controller: Callable[[Array, Array, WorldParams], Array]  # agents, goals [N, 2]
     edge_embedding: Callable[[Array], Array]  # agents [N, D] -> [N, E]
+
+    @property
+    def state_dim(self) -> int:
+        return len(self.state_names)
 
     def reset(self, key: Array, params: WorldParams, n_agents: int,
               obstacles: Obstacles | None = None) -> EnvState:
@@ -45,7 +49,7 @@ class Env:
 
 
 def _env(name: str, module, params: WorldParams) -> Env:
-    return Env(name=name, params=params, state_dim=module.STATE_DIM,
+    return Env(name=name, params=params, state_names=module.STATE_NAMES,
                action_dim=module.ACTION_DIM, dynamics=module.dynamics,
                clip_action=module.clip_action, reference_controller=module.reference_control,
                edge_embedding=module.edge_embedding)

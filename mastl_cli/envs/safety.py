@@ -5,17 +5,17 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jax import Array
 
+from mastl_cli.envs.neighbours import nearest_neighbours
 from mastl_cli.envs.obstacles import signed_distance_to_obstacles
 from mastl_cli.envs.world import EnvState, WorldParams
 
 
-def min_agent_distance(state: EnvState) -> Array:
-    """[N] centre distance from each agent to its nearest other agent (inf for a lone agent).
-    Uses all N^2 pairs."""
-    positions = state.agents[:, :2]
-    gaps_sq = jnp.sum((positions[None, :, :] - positions[:, None, :]) ** 2, axis=-1)
-    gaps_sq = jnp.where(jnp.eye(positions.shape[0], dtype=bool), jnp.inf, gaps_sq)
-    return jnp.sqrt(jnp.min(gaps_sq, axis=-1))
+def min_agent_distance(state: EnvState, params: WorldParams) -> Array:
+    """[N] centre distance from each agent to its nearest other agent where it is below
+    `params.sensing_radius`, inf otherwise (found by the graph's neighbour search, linear in N
+    for large teams; safety only asks whether it is below 2r)."""
+    nearest = nearest_neighbours(state.agents[:, :2], params.sensing_radius, 1, params.area_size)
+    return nearest.distances[:, 0]
 
 
 def min_obstacle_distance(state: EnvState) -> Array:
@@ -27,5 +27,7 @@ def min_obstacle_distance(state: EnvState) -> Array:
 
 def is_unsafe(state: EnvState, params: WorldParams) -> Array:
     """[N] bool: the agent's disc overlaps another agent's (centres < 2r apart) or an obstacle."""
-    return ((min_agent_distance(state) < 2 * params.agent_radius)
-            | (min_obstacle_distance(state) < params.agent_radius))
+    # Searching only within 2r makes the cells small, so crowds rarely fill them.
+    touching = nearest_neighbours(state.agents[:, :2], 2 * params.agent_radius, 1,
+                                  params.area_size).mask[:, 0]
+    return touching | (min_obstacle_distance(state) < params.agent_radius)

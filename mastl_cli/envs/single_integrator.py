@@ -11,7 +11,7 @@ from jax import Array
 from mastl_cli.envs.geometry import clip_norm
 from mastl_cli.envs.world import WorldParams
 
-STATE_DIM = 2
+STATE_NAMES = ("x", "y")
 ACTION_DIM = 2
 
 
