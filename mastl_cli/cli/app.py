@@ -9,8 +9,10 @@ from typer.core import TyperGroup
 
 from mastl_cli import __version__
 from mastl_cli.cli.compile_cmd import compile_command
+from mastl_cli.cli.eval_controller_cmd import eval_controller_command
 from mastl_cli.cli.render_cmd import render_command
 from mastl_cli.cli.simulate_cmd import simulate_command
+from mastl_cli.cli.train_controller_cmd import train_controller_command
 from mastl_cli.errors import MastlError, SpecError
 
 USAGE_ERROR_EXIT_CODE = 2
@@ -59,3 +61,5 @@ def _root(version: bool = typer.Option(False, "--version", callback=_show_versio
 app.command("compile")(compile_command)
 app.command("simulate")(simulate_command)
 app.command("render")(render_command)
+app.command("train-controller")(train_controller_command)
+app.command("eval-controller")(eval_controller_command)

@@ -16,8 +16,12 @@ from mastl_cli.dsl.serialize import json_number
 def simulate_command(
     plan_path: Path = typer.Argument(..., metavar="PLAN.json", help="A plan file (see "
                                      "mastl-plan(5)), e.g. from mastl plan."),
-    controller: str = typer.Option("nominal", "--controller", metavar="NAME",
-                                   help="Controller that follows the waypoints: nominal."),
+    controller: Optional[str] = typer.Option(
+        None, "--controller", metavar="KIND",
+        help="Controller that follows the waypoints: gcbf+ (default where a checkpoint "
+             "exists), cbf-qp or nominal."),
+    checkpoint: Optional[Path] = typer.Option(None, "--controller-checkpoint", metavar="DIR",
+                                              help="A GCBF+ checkpoint directory."),
     mcap: Optional[Path] = typer.Option(None, "--mcap", metavar="RUN.mcap",
                                         help="Write the run as MCAP for Foxglove."),
     csv: Optional[Path] = typer.Option(None, "--csv", metavar="RUN.csv",
@@ -48,7 +52,7 @@ def simulate_command(
     import jax
     import numpy as np
 
-    from mastl_cli.control import get_controller
+    from mastl_cli.control import resolve_controller
     from mastl_cli.dsl import parse_spec
     from mastl_cli.io.plan_json import read_plan
     from mastl_cli import __version__
@@ -62,7 +66,7 @@ def simulate_command(
     plan = read_plan(plan_path)
     spec = parse_spec(plan.spec_text, plan.spec_path or "<plan spec>")
     episode = plan_episode(plan)
-    policy, weights = get_controller(controller, episode.env)
+    policy, weights, controller = resolve_controller(controller, episode.env, checkpoint)
     batch = jax.tree.map(lambda a: a[None], (episode.start, episode.waypoints))
     config = FollowConfig(goal_radius=goal_radius, horizon_factor=horizon_factor)
     with progress_bar(f"simulating {plan.n_agents} agents") as on_progress:

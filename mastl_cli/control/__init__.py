@@ -1,17 +1,51 @@
-"""Controllers: (weights, state, params) -> actions; nominal here, GCBF+ in issue C."""
+"""Controllers: hashable callables (weights, state, params) -> actions.
+
+Kinds: nominal (each env's u_ref, blind to others), cbf-qp (hand-designed pairwise CBF-QP),
+gcbf+ (learned; weights from a checkpoint directory).
+"""
+
+from pathlib import Path
 
 from mastl_cli.control.nominal import NominalController
 from mastl_cli.envs import Env
 from mastl_cli.errors import MastlError
 
-CONTROLLERS = ("nominal",)
+CONTROLLERS = ("nominal", "cbf-qp", "gcbf+")
 
 
 def get_controller(name: str, env: Env):
-    """The controller called `name` for `env`, and its weights."""
+    """The controller called `name` for `env`, and its weights (kinds without a checkpoint)."""
     if name == "nominal":
         return NominalController(env), None
+    if name == "cbf-qp":
+        from mastl_cli.control.cbf_qp import CbfQpController
+
+        return CbfQpController(env), None
     raise MastlError(f"unknown controller '{name}'; choose one of {', '.join(CONTROLLERS)}")
 
 
-__all__ = ["CONTROLLERS", "NominalController", "get_controller"]
+def resolve_controller(kind: str | None, env: Env, checkpoint: Path | None = None):
+    """(controller, weights, kind) for a CLI's --controller and --controller-checkpoint.
+
+    No kind: gcbf+ where a checkpoint is given or shipped for the env, else nominal.
+    """
+    from mastl_cli.control.checkpoints import load_gcbf, shipped_controller_dir
+
+    shipped = shipped_controller_dir(env.name)
+    if kind is None:
+        kind = "gcbf+" if checkpoint is not None or (shipped / "metadata.json").is_file() \
+            else "nominal"
+    if kind != "gcbf+":
+        if checkpoint is not None:
+            raise MastlError(f"--controller-checkpoint is for gcbf+, not {kind}")
+        return (*get_controller(kind, env), kind)
+    directory = checkpoint or shipped
+    if checkpoint is None and not (shipped / "metadata.json").is_file():
+        raise MastlError(f"no GCBF+ controller is shipped for env '{env.name}' (looked in "
+                         f"{shipped}); train one with mastl train-controller --env {env.name} "
+                         "or pass --controller-checkpoint DIR")
+    controller, weights, _ = load_gcbf(directory, env)
+    return controller, weights, kind
+
+
+__all__ = ["CONTROLLERS", "NominalController", "get_controller", "resolve_controller"]

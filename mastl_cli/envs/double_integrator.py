@@ -29,8 +29,13 @@ class DoubleIntegratorParams(WorldParams):
     reference_error_cap: float = 0.5  # u_ref sees p - goal scaled to at most this norm
 
 
+def action_limit(params: DoubleIntegratorParams) -> float:
+    """Every action component lies in [-limit, limit]."""
+    return params.max_force
+
+
 def clip_action(actions: Array, params: DoubleIntegratorParams) -> Array:
-    return jnp.clip(actions, -params.max_force, params.max_force)
+    return jnp.clip(actions, -action_limit(params), action_limit(params))
 
 
 def dynamics(agents: Array, actions: Array, params: DoubleIntegratorParams) -> Array:

@@ -29,8 +29,13 @@ class DubinsCarParams(WorldParams):
     acceleration_gain: float = 3.0
 
 
+def action_limit(params: DubinsCarParams) -> float:
+    """Every action component lies in [-limit, limit]."""
+    return params.max_control
+
+
 def clip_action(actions: Array, params: DubinsCarParams) -> Array:
-    return jnp.clip(actions, -params.max_control, params.max_control)
+    return jnp.clip(actions, -action_limit(params), action_limit(params))
 
 
 def dynamics(agents: Array, actions: Array, params: DubinsCarParams) -> Array:

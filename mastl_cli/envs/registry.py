@@ -24,6 +24,7 @@ class Env:
     action_dim: int
     dynamics: Callable[[Array, Array, WorldParams], Array]  # agents [N, D], actions [N, A]
     clip_action: Callable[[Array, WorldParams], Array]
+    action_limit: Callable[[WorldParams], float]  # components of an action lie in [-l, l]
     reference_controller: Callable[[Array, Array, WorldParams], Array]  # agents, goals [N, 2]
     edge_embedding: Callable[[Array], Array]  # agents [N, D] -> [N, E]
 
@@ -51,7 +52,8 @@ class Env:
 def _env(name: str, module, params: WorldParams) -> Env:
     return Env(name=name, params=params, state_names=module.STATE_NAMES,
                action_dim=module.ACTION_DIM, dynamics=module.dynamics,
-               clip_action=module.clip_action, reference_controller=module.reference_control,
+               clip_action=module.clip_action, action_limit=module.action_limit,
+               reference_controller=module.reference_control,
                edge_embedding=module.edge_embedding)
 
 

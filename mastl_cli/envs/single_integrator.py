@@ -23,8 +23,13 @@ class SingleIntegratorParams(WorldParams):
     reference_error_cap: float = 0.5  # u_ref sees p - goal scaled to at most this norm
 
 
+def action_limit(params: SingleIntegratorParams) -> float:
+    """Every action component lies in [-limit, limit]."""
+    return params.max_speed
+
+
 def clip_action(actions: Array, params: SingleIntegratorParams) -> Array:
-    return jnp.clip(actions, -params.max_speed, params.max_speed)
+    return jnp.clip(actions, -action_limit(params), action_limit(params))
 
 
 def dynamics(agents: Array, actions: Array, params: SingleIntegratorParams) -> Array:

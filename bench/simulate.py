@@ -1,0 +1,79 @@
+#!/usr/bin/env python3
+"""Closed-loop speed: agent-steps per second with the nominal controller.
+
+    python bench/simulate.py [--env si] [--agents 8 32 128 512 1024] [--seeds 1 30]
+
+One plan step pattern for everyone: 16 waypoints (T = 15, k = 20, horizon 5 k T = 1500 steps,
+as for specs/seq.stl), a random walk from each agent's start. The area grows with N so the
+density stays that of the paper's 8 agents in a 4 x 4 area. Times are warm (compiled once)
+medians of --repeats runs of the whole `simulate` call, ending in block_until_ready.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+
+from mastl_cli.control import NominalController
+from mastl_cli.envs import get_env
+from mastl_cli.sim import FollowConfig, simulate
+
+PLAN_LENGTH, INTERVAL = 15, 20
+
+
+def episodes(env, params, n_agents: int, n_seeds: int):
+    keys = jax.random.split(jax.random.PRNGKey(0), n_seeds)
+    starts = jax.vmap(lambda key: env.reset(key, params, n_agents))(keys)
+    steps = jax.random.uniform(jax.random.PRNGKey(1), (n_seeds, n_agents, PLAN_LENGTH + 1, 2),
+                               minval=-0.6, maxval=0.6)
+    waypoints = jnp.clip(starts.agents[:, :, None, :2] + jnp.cumsum(steps, axis=2), 0.0,
+                         params.area_size)
+    return starts, waypoints
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--env", default="si")
+    parser.add_argument("--agents", type=int, nargs="+", default=[8, 32, 128, 512, 1024])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 30])
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    env = get_env(args.env)
+    controller = NominalController(env)
+    config = FollowConfig()
+    horizon_steps = config.horizon(PLAN_LENGTH, INTERVAL) + 1
+    print(f"env {args.env}, {horizon_steps} steps per episode, {jax.device_count()} device(s): "
+          f"{jax.devices()[0].device_kind}")
+    print("| N | seeds | area | wall (s) | agent-steps/s | us per agent-step |")
+    print("|---|---|---|---|---|---|")
+    for n_seeds in args.seeds:
+        for n_agents in args.agents:
+            area = 4.0 * math.sqrt(max(n_agents, 8) / 8)
+            params = dataclasses.replace(env.params, area_size=area)
+            starts, waypoints = episodes(env, params, n_agents, n_seeds)
+
+            def run():
+                rollout = simulate(env, params, starts, waypoints, INTERVAL, controller,
+                                   config=config)
+                jax.block_until_ready(rollout.final)
+
+            run()
+            times = []
+            for _ in range(args.repeats):
+                start = time.perf_counter()
+                run()
+                times.append(time.perf_counter() - start)
+            wall = statistics.median(times)
+            agent_steps = n_agents * n_seeds * horizon_steps
+            print(f"| {n_agents} | {n_seeds} | {area:.1f} | {wall:.3f} | "
+                  f"{agent_steps / wall:.3g} | {1e6 * wall / agent_steps:.3f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()

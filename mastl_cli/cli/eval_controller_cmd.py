@@ -1,0 +1,67 @@
+"""`mastl eval-controller`: the GCBF+ paper's goal-reaching test of a controller."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.table import Table
+
+from mastl_cli.cli.progress import progress_bar
+from mastl_cli.cli.render import print_json, stdout_console
+from mastl_cli.errors import MastlError
+
+
+def eval_controller_command(
+    env_name: str = typer.Option(..., "--env", metavar="ENV", help="si, di or dubins."),
+    n_agents: int = typer.Option(8, "--n", metavar="N", help="Agents per episode."),
+    obstacles: Optional[int] = typer.Option(
+        None, "--obstacles", metavar="M",
+        help="Obstacles per episode (default 8, scaled with the area beyond N = 8)."),
+    area: Optional[float] = typer.Option(
+        None, "--area", metavar="L",
+        help="Side of the area (default 4, scaled as 4 sqrt(N/8) beyond N = 8 to keep the "
+             "density)."),
+    seeds: int = typer.Option(20, "--seeds", metavar="S", help="Episodes (seeds 0..S-1)."),
+    max_steps: int = typer.Option(1024, "--max-steps", metavar="STEPS",
+                                  help="Steps per episode."),
+    controller: Optional[str] = typer.Option(
+        None, "--controller", metavar="KIND",
+        help="gcbf+ (default where a checkpoint exists), cbf-qp or nominal."),
+    checkpoint: Optional[Path] = typer.Option(None, "--controller-checkpoint", metavar="DIR",
+                                              help="A GCBF+ checkpoint directory."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
+):
+    """Random starts and goals, a fixed number of steps: print safety_rate (never closer than
+    2r to an agent or r to an obstacle), finish_rate (within 2r of the goal at the end) and
+    success_rate (both), over (episode, agent) pairs."""
+    from mastl_cli.control import resolve_controller
+    from mastl_cli.envs import get_env
+    from mastl_cli.sim.goal_reaching import GoalReachingConfig, goal_reaching
+
+    env = get_env(env_name)
+    if n_agents < 1 or seeds < 1 or max_steps < 1:
+        raise MastlError("--n, --seeds and --max-steps must be at least 1")
+    scale = math.sqrt(max(n_agents, 8) / 8)
+    area = 4.0 * scale if area is None else area
+    obstacles = round(8 * scale**2) if obstacles is None else obstacles
+    params = dataclasses.replace(env.params, area_size=area, n_obstacles=obstacles)
+    policy, weights, kind = resolve_controller(controller, env, checkpoint)
+    with progress_bar(f"{kind}: {seeds} episodes of {n_agents} agents") as on_progress:
+        result = goal_reaching(env, params, n_agents, list(range(seeds)), policy, weights,
+                               GoalReachingConfig(max_steps=max_steps), on_progress)
+    rates = result.rates()
+    settings = {"env": env.name, "controller": kind, "n": n_agents, "area": area,
+                "obstacles": obstacles, "seeds": seeds, "max_steps": max_steps}
+    if as_json:
+        print_json({**rates, **settings})
+        return
+    table = Table(title=f"{kind} on {env.name}: N={n_agents}, area {area:g}, {obstacles} "
+                        f"obstacles, {seeds} seeds, {max_steps} steps")
+    for column in ("safety_rate", "finish_rate", "success_rate"):
+        table.add_column(column, justify="right")
+    table.add_row(*(f"{rates[k]:.3f}" for k in ("safety_rate", "finish_rate", "success_rate")))
+    stdout_console().print(table)

@@ -1,0 +1,41 @@
+"""Saving and loading trained controllers (checkpoints/controller/{env}/ by default)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import jax
+
+from mastl_cli.control.gcbf import GcbfConfig, GcbfController, init_weights
+from mastl_cli.envs import Env
+from mastl_cli.io.checkpoint import load_checkpoint, read_metadata
+from mastl_cli.nn.gnn import GnnConfig
+
+KIND = "controller/gcbf+"
+SHIPPED = Path(__file__).resolve().parents[2] / "checkpoints" / "controller"
+
+
+def shipped_controller_dir(env_name: str) -> Path:
+    return SHIPPED / env_name
+
+
+def network_metadata(config: GcbfConfig) -> dict:
+    return dataclasses.asdict(config)
+
+
+def config_from_metadata(network: dict) -> GcbfConfig:
+    return GcbfConfig(**{**network, "gnn": GnnConfig(**network["gnn"])})
+
+
+def load_gcbf(directory: str | Path, env: Env) -> tuple[GcbfController, dict, dict]:
+    """(controller, weights, metadata) of a GCBF+ checkpoint trained for `env`."""
+    recorded = read_metadata(directory)
+    # the template needs the network sizes; a checkpoint of another kind is refused below
+    template = None
+    if recorded["kind"] == KIND and isinstance(recorded.get("network"), dict):
+        template = init_weights(jax.random.PRNGKey(0), env,
+                                config_from_metadata(recorded["network"]))
+    weights, metadata = load_checkpoint(directory, kind=KIND, expect={"env": env.name},
+                                        template=template, option="--controller-checkpoint")
+    return GcbfController(env), weights, metadata

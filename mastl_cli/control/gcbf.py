@@ -1,0 +1,204 @@
+"""GCBF+ (Zhang et al.): a graph CBF h and a policy pi, both one attention GNN layer.
+
+The applied action is clip(2 pi + u_ref). Training (mastl_cli.control.train_gcbf) asks h to be
+negative on unsafe states, positive on safe ones, to satisfy h_dot + alpha h >= 0 along the
+policy's one-step look-ahead, and pi to match the action of a per-agent QP on a slowly updated
+target CBF. This module holds the networks, the labels and the loss; all pure functions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from mastl_cli.control.qp import project_one_halfspace
+from mastl_cli.envs import Env, EnvState, Graph, WorldParams, is_unsafe
+from mastl_cli.nn.gnn import GnnConfig, apply_gnn, init_gnn
+from mastl_cli.nn.mlp import apply_dense, apply_mlp, init_dense, init_mlp
+
+
+@dataclass(frozen=True)
+class GcbfConfig:
+    gnn: GnnConfig = GnnConfig(width=64, layers=1)
+    head_width: int = 64
+    alpha: float = 1.0  # class-K gain of h_dot + alpha h >= 0
+    margin: float = 0.02  # eps of every hinge
+    label_horizon: int = 32  # a state is safe if no unsafe state follows within this many steps
+    cone_reach: float = 4.0  # in agent radii: neighbours this close and closing in are unsafe
+    coef_unsafe: float = 1.0
+    coef_safe: float = 1.0
+    coef_h_dot: float = 0.01
+    coef_action: float = 1e-4
+    qp_slack_weight: float = 1e3
+
+
+def default_config(env_name: str) -> GcbfConfig:
+    """The reference recipe's per-env choices: SI has no velocity, so it needs no look-ahead
+    for its safe label; Dubins weighs the QP imitation less."""
+    if env_name == "si":
+        return GcbfConfig(label_horizon=1)
+    if env_name == "dubins":
+        return GcbfConfig(coef_action=1e-5)
+    return GcbfConfig()
+
+
+def init_weights(key: Array, env: Env, config: GcbfConfig) -> dict:
+    edge_dim = env.edge_embedding(jnp.zeros((1, env.state_dim))).shape[-1]
+    keys = jax.random.split(key, 6)
+    width, head = config.gnn.width, config.head_width
+    return {
+        "cbf": {"gnn": init_gnn(keys[0], edge_dim, config.gnn),
+                "head": init_mlp(keys[1], (width, head)),
+                "out": init_dense(keys[2], head, 1)},
+        "policy": {"gnn": init_gnn(keys[3], edge_dim, config.gnn),
+                   "head": init_mlp(keys[4], (width, head)),
+                   # starts near zero, so training begins from the nominal controller
+                   "out": init_dense(keys[5], head, env.action_dim, scale=0.01)},
+    }
+
+
+def cbf_values(cbf_weights: dict, graph: Graph) -> Array:
+    """h per agent [N], in (-1, 1)."""
+    features = apply_mlp(cbf_weights["head"], apply_gnn(cbf_weights["gnn"], graph))
+    return jnp.tanh(apply_dense(cbf_weights["out"], features)[:, 0])
+
+
+def policy_outputs(policy_weights: dict, graph: Graph) -> Array:
+    features = apply_mlp(policy_weights["head"], apply_gnn(policy_weights["gnn"], graph))
+    return apply_dense(policy_weights["out"], features)
+
+
+def gcbf_actions(weights: dict, state: EnvState, graph: Graph, env: Env,
+                 params: WorldParams) -> Array:
+    u_ref = env.u_ref(state, params)
+    return env.clip_action(2.0 * policy_outputs(weights["policy"], graph) + u_ref, params)
+
+
+@dataclass(frozen=True)
+class GcbfController:
+    """The learned safe controller behind the controller interface (weights passed apart)."""
+
+    env: Env
+    name: str = "gcbf+"
+
+    def __call__(self, weights, state: EnvState, params: WorldParams) -> Array:
+        return gcbf_actions(weights, state, self.env.graph(state, params), self.env, params)
+
+
+def _closing_in(offset: Array, closing_velocity: Array, radius: float, reach: float) -> Array:
+    """Within `reach` and moving so that the straight line passes within `radius`."""
+    distance_sq = jnp.sum(offset**2, axis=-1)
+    along = jnp.sum(offset * closing_velocity, axis=-1)
+    speed_sq = jnp.sum(closing_velocity**2, axis=-1)
+    miss_sq = distance_sq - along**2 / jnp.where(speed_sq > 0, speed_sq, 1.0)
+    return (distance_sq < reach**2) & (along > 0) & (speed_sq > 0) & (miss_sq < radius**2)
+
+
+def unsafe_agents(state: EnvState, graph: Graph, env: Env, params: WorldParams,
+                  config: GcbfConfig) -> Array:
+    """[N] bool: in collision, or (with velocity in the state) heading into a collision: a
+    neighbour within cone_reach radii whose relative motion passes within 2r, or a LiDAR hit
+    within cone_reach - 1 radii that the agent's motion passes within r of."""
+    r = params.agent_radius
+    collision = is_unsafe(state, params)
+    if env.state_dim == 2:
+        return collision
+    # edge features are [dx, dy, dvx, dvy] of sender minus receiver for DI and Dubins alike
+    neighbours = graph.neighbour_features
+    toward_agent = _closing_in(neighbours[..., :2], -neighbours[..., 2:4], 2 * r,
+                               config.cone_reach * r) & graph.neighbour_mask
+    hits = graph.lidar_features
+    toward_obstacle = _closing_in(hits[..., :2], -hits[..., 2:4], r,
+                                  (config.cone_reach - 1) * r) & graph.lidar_mask
+    return collision | jnp.any(toward_agent, axis=1) | jnp.any(toward_obstacle, axis=1)
+
+
+def safe_labels(unsafe: Array, horizon: int) -> Array:
+    """unsafe [T, ...] along a rollout -> safe [T, ...]: no unsafe step in [t, t + horizon)
+    (the window is cut at the end of the rollout)."""
+    counts = jnp.cumsum(unsafe.astype(jnp.int32), axis=0)
+    steps = unsafe.shape[0]
+    padded = jnp.concatenate([jnp.zeros_like(counts[:1]), counts], axis=0)
+    end = jnp.minimum(jnp.arange(steps) + horizon, steps)
+    within = padded[end] - padded[jnp.arange(steps)]
+    return within == 0
+
+
+class LossTerms(NamedTuple):
+    """Sums and counts over a batch, so that hinge means weigh every labelled agent alike."""
+
+    unsafe_hinge: Array
+    unsafe_count: Array
+    safe_hinge: Array
+    safe_count: Array
+    h_dot_hinge: Array
+    action_error: Array
+    agents: Array
+    unsafe_correct: Array
+    safe_correct: Array
+    h_dot_correct: Array
+
+
+def _loss_terms(weights: dict, target_cbf: dict, state: EnvState, safe: Array, unsafe: Array,
+                env: Env, params: WorldParams, config: GcbfConfig) -> LossTerms:
+    graph = env.graph(state, params)
+    h = cbf_values(weights["cbf"], graph)
+    u_ref = env.u_ref(state, params)
+    actions = gcbf_actions(weights, state, graph, env, params)
+    next_state = env.step(state, actions, params)
+    h_next = cbf_values(weights["cbf"], env.graph(next_state, params))
+    h_dot = (h_next - h) / params.dt
+    condition = h_dot + config.alpha * h
+
+    # the QP label: each agent alone, linearising the target CBF in its own action at u_ref
+    def target_after(step_actions):
+        return cbf_values(target_cbf, env.graph(env.step(state, step_actions, params), params))
+
+    h_target = cbf_values(target_cbf, graph)
+    h_target_next, pullback = jax.vjp(target_after, u_ref)
+    n_agents = h.shape[0]
+    (jacobian,) = jax.vmap(pullback)(jnp.eye(n_agents, dtype=h.dtype))  # [N out, N in, A]
+    gain = jacobian[jnp.arange(n_agents), jnp.arange(n_agents)] / params.dt
+    offset = (h_target_next - h_target) / params.dt + config.alpha * h_target \
+        - jnp.sum(gain * u_ref, axis=-1)
+    limit = env.action_limit(params)
+    u_qp = jax.lax.stop_gradient(project_one_halfspace(u_ref, gain, offset,
+                                                       config.qp_slack_weight, -limit, limit))
+    margin = config.margin
+    return LossTerms(
+        unsafe_hinge=jnp.sum(jax.nn.relu(h + margin) * unsafe),
+        unsafe_count=jnp.sum(unsafe),
+        safe_hinge=jnp.sum(jax.nn.relu(-h + margin) * safe),
+        safe_count=jnp.sum(safe),
+        h_dot_hinge=jnp.sum(jax.nn.relu(-condition + margin)),
+        action_error=jnp.sum((actions - u_qp) ** 2),
+        agents=jnp.asarray(n_agents, h.dtype),
+        unsafe_correct=jnp.sum((h < 0) & unsafe),
+        safe_correct=jnp.sum((h > 0) & safe),
+        h_dot_correct=jnp.sum(condition >= 0),
+    )
+
+
+def gcbf_loss(weights: dict, target_cbf: dict, states: EnvState, safe: Array, unsafe: Array,
+              env: Env, params: WorldParams, config: GcbfConfig) -> tuple[Array, dict]:
+    """Loss over a batch of states [B, N, ...] with labels [B, N]; returns (loss, metrics)."""
+    terms = jax.vmap(lambda s, sf, us: _loss_terms(weights, target_cbf, s, sf, us, env,
+                                                   params, config))(states, safe, unsafe)
+    totals = LossTerms(*(jnp.sum(t) for t in terms))
+    losses = {
+        "unsafe": totals.unsafe_hinge / jnp.maximum(totals.unsafe_count, 1),
+        "safe": totals.safe_hinge / jnp.maximum(totals.safe_count, 1),
+        "h_dot": totals.h_dot_hinge / totals.agents,
+        "action": totals.action_error / totals.agents,
+    }
+    loss = (config.coef_unsafe * losses["unsafe"] + config.coef_safe * losses["safe"]
+            + config.coef_h_dot * losses["h_dot"] + config.coef_action * losses["action"])
+    metrics = {**{f"loss_{k}": v for k, v in losses.items()},
+               "acc_unsafe": totals.unsafe_correct / jnp.maximum(totals.unsafe_count, 1),
+               "acc_safe": totals.safe_correct / jnp.maximum(totals.safe_count, 1),
+               "acc_h_dot": totals.h_dot_correct / totals.agents}
+    return loss, metrics

@@ -1,0 +1,194 @@
+"""Training GCBF+ on the CPU: make_train returns pure, jitted pieces (as in purejaxrl).
+
+One iteration: roll the current policy out in `n_envs` episodes for `rollout_steps` steps
+(a lax.scan), label every visited state (unsafe now; safe if nothing unsafe follows within the
+label horizon), then take `updates_per_iteration` Adam steps on minibatches of those states,
+and move the target CBF a little toward the CBF. Episodes restart with fresh random starts,
+goals and obstacles every `episode_steps` steps. The whole TrainState is a pytree, so a
+checkpoint of it resumes bit-for-bit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+from jax import Array
+
+from mastl_cli.control.gcbf import (GcbfConfig, gcbf_actions, gcbf_loss, init_weights,
+                                    unsafe_agents, safe_labels)
+from mastl_cli.envs import Env, EnvState, WorldParams
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    n_agents: int = 8
+    n_obstacles: int = 8
+    area_size: float = 4.0
+    n_envs: int = 16
+    rollout_steps: int = 32
+    episode_steps: int = 256
+    updates_per_iteration: int = 2
+    batch_size: int = 64  # states per minibatch (each has n_agents agents)
+    learning_rate: float = 1e-3
+    final_learning_rate: float = 1e-4
+    iterations: int = 2000
+    grad_clip: float = 2.0
+    target_rate: float = 0.05  # polyak step of the target CBF per iteration
+    exploration_noise: float = 0.1  # std of action noise while collecting, in action limits
+    seed: int = 0
+
+
+class TrainState(NamedTuple):
+    weights: dict
+    target_cbf: dict
+    opt_state: optax.OptState
+    episodes: EnvState  # [n_envs, ...]
+    episode_step: Array  # int scalar: steps since the episodes started
+    key: Array
+    iteration: Array  # int scalar
+
+
+class Trainer(NamedTuple):
+    init: Callable[[], TrainState]
+    iterate: Callable[[TrainState], tuple[TrainState, dict]]  # jitted
+    params: WorldParams
+
+
+def world_params(env: Env, config: TrainConfig) -> WorldParams:
+    return dataclasses.replace(env.params, n_obstacles=config.n_obstacles,
+                               area_size=config.area_size)
+
+
+def make_train(env: Env, gcbf: GcbfConfig, config: TrainConfig) -> Trainer:
+    params = world_params(env, config)
+    steps = config.iterations * config.updates_per_iteration
+    schedule = optax.cosine_decay_schedule(config.learning_rate, steps,
+                                           config.final_learning_rate / config.learning_rate)
+    optimizer = optax.chain(optax.clip_by_global_norm(config.grad_clip),
+                            optax.adamw(schedule, weight_decay=1e-4))
+    # a non-finite gradient skips the update instead of poisoning the weights
+    optimizer = optax.apply_if_finite(optimizer, max_consecutive_errors=1_000_000)
+    reset = jax.vmap(lambda key: env.reset(key, params, config.n_agents))
+    limit = env.action_limit(params)
+
+    def init() -> TrainState:
+        key = jax.random.PRNGKey(config.seed)
+        weight_key, episode_key, key = jax.random.split(key, 3)
+        weights = init_weights(weight_key, env, gcbf)
+        return TrainState(weights, weights["cbf"], optimizer.init(weights),
+                          reset(jax.random.split(episode_key, config.n_envs)),
+                          jnp.zeros((), jnp.int32), key, jnp.zeros((), jnp.int32))
+
+    def rollout(weights, episodes: EnvState, key: Array):
+        def one_step(carry, step_key):
+            def one_env(state, noise_key):
+                graph = env.graph(state, params)
+                unsafe = unsafe_agents(state, graph, env, params, gcbf)
+                actions = gcbf_actions(weights, state, graph, env, params)
+                noise = config.exploration_noise * limit * jax.random.normal(
+                    noise_key, actions.shape)
+                moved = env.step(state, env.clip_action(actions + noise, params), params)
+                return moved, (state, unsafe)
+
+            moved, visited = jax.vmap(one_env)(carry, jax.random.split(step_key,
+                                                                        config.n_envs))
+            return moved, visited
+
+        return jax.lax.scan(one_step, episodes, jax.random.split(key, config.rollout_steps))
+
+    def loss_fn(weights, target_cbf, states, safe, unsafe):
+        return gcbf_loss(weights, target_cbf, states, safe, unsafe, env, params, gcbf)
+
+    def iterate(state: TrainState) -> tuple[TrainState, dict]:
+        key, rollout_key, batch_key, reset_key = jax.random.split(state.key, 4)
+        episodes, (visited, unsafe) = rollout(state.weights, state.episodes, rollout_key)
+        safe = safe_labels(unsafe, gcbf.label_horizon)
+        flat = lambda x: x.reshape((-1,) + x.shape[2:])
+        pool = jax.tree.map(flat, visited)
+        pool_safe, pool_unsafe = flat(safe), flat(unsafe)
+        n_pool = pool_safe.shape[0]
+
+        def update(carry, update_key):
+            weights, opt_state = carry
+            pick = jax.random.choice(update_key, n_pool, (config.batch_size,), replace=False)
+            batch = jax.tree.map(lambda x: x[pick], pool)
+            (loss, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(
+                weights, state.target_cbf, batch, pool_safe[pick], pool_unsafe[pick])
+            updates, opt_state = optimizer.update(grads, opt_state, weights)
+            return (optax.apply_updates(weights, updates), opt_state), {**metrics, "loss": loss}
+
+        (weights, opt_state), metrics = jax.lax.scan(
+            update, (state.weights, state.opt_state),
+            jax.random.split(batch_key, config.updates_per_iteration))
+        target = optax.incremental_update(weights["cbf"], state.target_cbf, config.target_rate)
+        episode_step = state.episode_step + config.rollout_steps
+        restart = episode_step >= config.episode_steps
+        fresh = reset(jax.random.split(reset_key, config.n_envs))
+        episodes = jax.tree.map(lambda new, old: jnp.where(restart, new, old), fresh, episodes)
+        metrics = jax.tree.map(jnp.mean, metrics)
+        metrics["safety_rate"] = 1.0 - jnp.mean(jnp.any(unsafe, axis=0))
+        new_state = TrainState(weights, target, opt_state, episodes,
+                               jnp.where(restart, 0, episode_step), key, state.iteration + 1)
+        return new_state, metrics
+
+    return Trainer(init, jax.jit(iterate), params)
+
+
+def _metadata(env: Env, gcbf: GcbfConfig, config: TrainConfig, seconds: float,
+              iteration: int, command: str) -> dict:
+    from mastl_cli.control.checkpoints import KIND, network_metadata
+
+    return {"kind": KIND, "env": env.name, "network": network_metadata(gcbf),
+            "training": dataclasses.asdict(config), "iterations_done": iteration,
+            "training_time_s": round(seconds, 1), "command": command}
+
+
+def run_training(env: Env, gcbf: GcbfConfig, config: TrainConfig, out_dir, *,
+                 resume: bool = False, checkpoint_every: int = 100, command: str = "",
+                 on_progress: Callable[[int, int, dict], None] | None = None,
+                 should_stop: Callable[[], bool] = lambda: False) -> TrainState:
+    """Train to config.iterations, saving a checkpoint every `checkpoint_every` iterations, at
+    the end, and when `should_stop()` turns true (Ctrl-C, SIGTERM). With `resume`, continue
+    bit-for-bit from the checkpoint in out_dir, which must have been made with the same
+    configs."""
+    import time
+
+    from mastl_cli.control.checkpoints import KIND, network_metadata
+    from mastl_cli.io.checkpoint import (CheckpointError, load_checkpoint, load_train_state,
+                                         save_checkpoint)
+
+    trainer = make_train(env, gcbf, config)
+    state = trainer.init()
+    seconds = 0.0
+    if resume:
+        _, metadata = load_checkpoint(out_dir, kind=KIND, option="--resume", expect={
+            "env": env.name, "network": network_metadata(gcbf),
+            "training": dataclasses.asdict(config)})
+        state = load_train_state(out_dir, state)
+        if state is None:
+            raise CheckpointError(f"checkpoint {out_dir} has no training state to resume")
+        seconds = float(metadata.get("training_time_s", 0.0))
+
+    def save():
+        iteration = int(state.iteration)
+        save_checkpoint(out_dir, state.weights,
+                        _metadata(env, gcbf, config, seconds, iteration, command),
+                        train_state=state)
+
+    started = time.perf_counter()
+    done_before = seconds
+    while int(state.iteration) < config.iterations and not should_stop():
+        state, metrics = trainer.iterate(state)
+        iteration = int(state.iteration)
+        seconds = done_before + time.perf_counter() - started
+        if on_progress is not None:
+            on_progress(iteration, config.iterations, {k: float(v) for k, v in metrics.items()})
+        if iteration % checkpoint_every == 0:
+            save()
+    save()
+    return state

@@ -1,0 +1,124 @@
+"""GCBF+: labels on constructed scenes, finite losses, a tiny training run, resume, loading."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mastl_cli.control.checkpoints import load_gcbf
+from mastl_cli.control.gcbf import (GcbfConfig, gcbf_loss, init_weights, safe_labels,
+                                    unsafe_agents)
+from mastl_cli.control.train_gcbf import TrainConfig, make_train, run_training
+from mastl_cli.envs import EnvState, Obstacles, get_env
+from mastl_cli.io.checkpoint import CheckpointError
+from mastl_cli.nn.gnn import GnnConfig
+
+TINY = GcbfConfig(gnn=GnnConfig(width=8), head_width=8, label_horizon=4)
+TINY_TRAIN = TrainConfig(n_agents=3, n_obstacles=1, n_envs=2, rollout_steps=4,
+                         episode_steps=8, updates_per_iteration=2, batch_size=4, iterations=4)
+NO_OBSTACLES = Obstacles(jnp.zeros((0, 2)), jnp.zeros((0, 2)), jnp.zeros((0,)))
+
+
+def scene(env, agents, obstacles=NO_OBSTACLES):
+    agents = jnp.asarray(agents, jnp.float32)
+    return EnvState(agents, agents[:, :2] + 1.0, obstacles)
+
+
+def test_unsafe_labels_on_constructed_scenes():
+    di = get_env("di")
+    p = di.params
+    # 0 and 1 touch; 2 drives at 3 (3.5 radii apart, closing); 4 drives away from 5
+    agents = [[1.0, 1.0, 0, 0], [1.09, 1.0, 0, 0],
+              [2.0, 2.0, 0.3, 0], [2.175, 2.0, 0, 0],
+              [3.0, 1.0, -0.3, 0], [3.15, 1.0, 0, 0]]
+    state = scene(di, agents)
+    unsafe = unsafe_agents(state, di.graph(state, p), di, p, GcbfConfig())
+    assert unsafe.tolist() == [True, True, True, True, False, False]
+    # the single integrator has no velocity: only contact counts
+    si = get_env("si")
+    state = scene(si, [row[:2] for row in agents])
+    unsafe = unsafe_agents(state, si.graph(state, si.params), si, si.params, GcbfConfig())
+    assert unsafe.tolist() == [True, True, False, False, False, False]
+    # an obstacle straight ahead of a Dubins car is unsafe, behind it is not
+    dubins = get_env("dubins")
+    wall = Obstacles(jnp.array([[1.2, 1.0]]), jnp.array([[0.05, 0.5]]), jnp.array([0.0]))
+    ahead = scene(dubins, [[1.02, 1.0, 0.0, 0.5]], wall)  # the face is 0.13 = 2.6r ahead
+    behind = scene(dubins, [[1.02, 1.0, np.pi, 0.5]], wall)
+    for state, expected in ((ahead, True), (behind, False)):
+        graph = dubins.graph(state, dubins.params)
+        assert bool(unsafe_agents(state, graph, dubins, dubins.params, GcbfConfig())[0]) is expected
+
+
+def test_safe_labels_match_a_loop():
+    rng = np.random.default_rng(0)
+    unsafe = rng.random((20, 3)) < 0.15
+    for horizon in (1, 4, 32):
+        expected = np.array([[not unsafe[t:t + horizon, i].any() for i in range(3)]
+                             for t in range(20)])
+        np.testing.assert_array_equal(safe_labels(jnp.asarray(unsafe), horizon), expected)
+
+
+@pytest.mark.parametrize("env_name", ["si", "di", "dubins"])
+def test_loss_is_finite_on_edge_cases(env_name):
+    env = get_env(env_name)
+    weights = init_weights(jax.random.PRNGKey(0), env, TINY)
+    dim = env.state_dim
+    on_goal = np.zeros((3, dim))
+    on_goal[:, :2] = [[1.0, 1.0], [1.0, 1.0], [1.05, 1.0]]  # two agents on the same spot
+    state = EnvState(jnp.asarray(on_goal, jnp.float32), jnp.asarray(on_goal[:, :2], jnp.float32),
+                     Obstacles(jnp.array([[1.0, 1.0]]), jnp.array([[0.1, 0.1]]),
+                               jnp.array([0.3])))
+    batch = jax.tree.map(lambda a: a[None], state)
+    labels = jnp.array([[True, False, True]])
+
+    def loss(w):
+        return gcbf_loss(w, w["cbf"], batch, labels, ~labels, env, env.params, TINY)
+
+    (value, metrics), grads = jax.value_and_grad(loss, has_aux=True)(weights)
+    assert np.isfinite(float(value))
+    assert all(np.isfinite(float(v)) for v in metrics.values())
+    assert all(bool(jnp.all(jnp.isfinite(g))) for g in jax.tree.leaves(grads))
+
+
+def test_tiny_training_runs_and_changes_the_weights():
+    env = get_env("di")
+    trainer = make_train(env, TINY, TINY_TRAIN)
+    state = trainer.init()
+    first = state.weights
+    for _ in range(3):
+        state, metrics = trainer.iterate(state)
+    assert int(state.iteration) == 3
+    assert all(np.isfinite(float(v)) for v in metrics.values())
+    changed = jax.tree.map(lambda a, b: bool(jnp.any(a != b)), first, state.weights)
+    assert any(jax.tree.leaves(changed))
+
+
+def test_resume_is_bit_for_bit(tmp_path):
+    env = get_env("si")
+    straight = run_training(env, TINY, TINY_TRAIN, tmp_path / "straight")
+    calls = {"n": 0}
+
+    def stop_after_two():
+        calls["n"] += 1
+        return calls["n"] > 2
+
+    halted = run_training(env, TINY, TINY_TRAIN, tmp_path / "resumed", should_stop=stop_after_two)
+    assert int(halted.iteration) == 2
+    resumed = run_training(env, TINY, TINY_TRAIN, tmp_path / "resumed", resume=True)
+    assert int(resumed.iteration) == 4
+    same = jax.tree.map(lambda a, b: bool(jnp.all(a == b)), straight.weights, resumed.weights)
+    assert all(jax.tree.leaves(same))
+    controller, weights, metadata = load_gcbf(tmp_path / "resumed", env)
+    assert metadata["iterations_done"] == 4 and metadata["env"] == "si"
+
+
+def test_checkpoint_for_another_env_or_config_is_refused(tmp_path):
+    env = get_env("si")
+    run_training(env, TINY, dataclasses.replace(TINY_TRAIN, iterations=1), tmp_path / "si")
+    with pytest.raises(CheckpointError, match="trained for env 'si', not 'dubins'"):
+        load_gcbf(tmp_path / "si", get_env("dubins"))
+    with pytest.raises(CheckpointError):
+        run_training(env, TINY, dataclasses.replace(TINY_TRAIN, batch_size=2), tmp_path / "si",
+                     resume=True)
