@@ -70,7 +70,11 @@ def train_controller_command(
                                    head_width=width)
         config = TrainConfig(n_agents=n_agents, n_obstacles=obstacles, seed=seed,
                              **({} if iterations is None else {"iterations": iterations}))
-        out = out or shipped_controller_dir(env.name)
+        if out is None:
+            out = shipped_controller_dir(env.name)
+            out.parent.mkdir(parents=True, exist_ok=True)
+    if not out.parent.is_dir():  # found out now, not at the first checkpoint
+        raise MastlError(f"cannot write checkpoint {out}: folder {out.parent} does not exist")
     command = "mastl " + shlex.join(sys.argv[1:])
     stderr = typer.get_text_stream("stderr")
 
