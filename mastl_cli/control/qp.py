@@ -8,8 +8,8 @@ is the box-constrained minimum of the strongly convex, piecewise quadratic
     f(u) = ||u - u_ref||^2 + slack_weight * ||max(0, -(G u + b))||^2,
 
 which `solve_box_qp` minimises by projected Newton steps. `slack_weight` must be positive and
-finite; larger values make the constraints harder (a feasible problem violates them by about
-||u - u_ref|| / slack_weight).
+finite; larger values make the constraints harder (a feasible problem with one active row g
+violates it by ||u - u_ref|| / (slack_weight ||g||)).
 """
 
 from __future__ import annotations
@@ -18,9 +18,10 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-# Measured against SLSQP in float32 on 2000 random problems (A = 2, C = 1..50, slack weights
-# 1..1e5, row norms up to ~60, nearly parallel rows as from LiDAR hits on a wall): 10 steps
-# reach its objective to 1e-6 relative on well-scaled problems, 15 on all of them.
+# Against SLSQP, in float32, A = 2, C = 1..50: on 1000 random problems (row scales up to 5,
+# slack weights 1..1e4) 10 steps match its objective to 4e-7 relative; on 1000 harder ones (row
+# scales up to 20, slack weights up to 1e5, a third with nearly parallel rows as from LiDAR
+# hits on a wall) 15 steps match it to 1.2e-6, where 12 still left one problem 6 % off.
 DEFAULT_ITERATIONS = 20
 # Step lengths tried along each direction: 1, 1/2, ..., 1/2^(n - 1). Short steps matter where a
 # row with G u + b just above 0 and a large slack weight makes f curve far more than the
