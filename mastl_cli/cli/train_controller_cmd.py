@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import shlex
-import sys
 from pathlib import Path
 from typing import Optional
 
@@ -16,6 +15,7 @@ from mastl_cli.errors import MastlError
 
 
 def train_controller_command(
+    ctx: typer.Context,
     env_name: str = typer.Option(..., "--env", metavar="ENV", help="si, di or dubins."),
     n_agents: int = typer.Option(8, "--n", metavar="N", help="Agents per training episode."),
     obstacles: int = typer.Option(8, "--obstacles", metavar="M", help="Obstacles per episode."),
@@ -75,7 +75,7 @@ def train_controller_command(
             out.parent.mkdir(parents=True, exist_ok=True)
     if not out.parent.is_dir():  # found out now, not at the first checkpoint
         raise MastlError(f"cannot write checkpoint {out}: folder {out.parent} does not exist")
-    command = "mastl " + shlex.join(sys.argv[1:])
+    command = _command_line(ctx)
     stderr = typer.get_text_stream("stderr")
 
     with stop_on_signals() as stop_requested, progress_bar(
@@ -99,3 +99,14 @@ def train_controller_command(
     status = "finished" if done >= config.iterations else "stopped (continue with --resume)"
     stdout_console().print(f"{status} at iteration {done}/{config.iterations}; "
                            f"checkpoint in {out}")
+
+
+def _command_line(ctx: typer.Context) -> str:
+    """The command with every option spelled out, to record how a checkpoint was made."""
+    words = ctx.command_path.split()
+    for param in ctx.command.params:
+        value = ctx.params.get(param.name)
+        if value is None or param.name == "resume":
+            continue
+        words += [param.opts[0], str(value)]
+    return shlex.join(words)

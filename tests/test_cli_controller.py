@@ -1,0 +1,68 @@
+"""train-controller, eval-controller and simulate --controller through CliRunner."""
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from mastl_cli.cli.app import app
+from mastl_cli.io.plan_json import plan_to_json
+
+runner = CliRunner()
+
+
+def invoke(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ctl") / "si"
+    result = invoke("train-controller", "--env", "si", "--steps", "2", "--width", "8",
+                    "--n", "3", "--obstacles", "1", "--out", out)
+    assert result.exit_code == 0, result.output
+    assert "finished at iteration 2/2" in result.stdout
+    return out
+
+
+def test_checkpoint_files_and_metadata(checkpoint):
+    names = sorted(p.name for p in checkpoint.iterdir())
+    assert names == ["metadata.json", "train_state.npz", "weights.npz"]
+    metadata = json.loads((checkpoint / "metadata.json").read_text())
+    assert metadata["kind"] == "controller/gcbf+" and metadata["env"] == "si"
+    assert metadata["training"]["iterations"] == 2 and metadata["network"]["head_width"] == 8
+    assert metadata["command"].startswith("mastl train-controller")
+
+
+def test_eval_controller_json_keys(checkpoint):
+    for extra in (["--controller-checkpoint", checkpoint], ["--controller", "nominal"],
+                  ["--controller", "cbf-qp"]):
+        result = invoke("eval-controller", "--env", "si", "--n", "4", "--seeds", "2",
+                        "--max-steps", "40", "--json", *extra)
+        assert result.exit_code == 0, result.output
+        data = json.loads(result.stdout)
+        for key in ("safety_rate", "finish_rate", "success_rate"):
+            assert 0.0 <= data[key] <= 1.0
+    assert data["controller"] == "cbf-qp"
+
+
+def test_wrong_env_and_bad_resume_are_one_sentence(checkpoint):
+    result = invoke("eval-controller", "--env", "dubins", "--seeds", "1", "--max-steps", "5",
+                    "--controller-checkpoint", checkpoint)
+    assert result.exit_code == 2 and "trained for env 'si', not 'dubins'" in result.stderr
+    result = invoke("train-controller", "--env", "si", "--resume", checkpoint, "--steps", "9")
+    assert result.exit_code == 2 and "keeps it" in result.stderr
+    result = invoke("eval-controller", "--env", "si", "--controller", "nominal", "--seeds", "1",
+                    "--controller-checkpoint", checkpoint)
+    assert result.exit_code == 2 and "is for gcbf+" in result.stderr
+
+
+def test_simulate_with_the_learned_controller(checkpoint, tmp_path):
+    from tests.test_cli_simulate import make_plan
+
+    plan = tmp_path / "plan.json"
+    plan.write_text(plan_to_json(make_plan("si", n=2, length=3)))
+    result = invoke("simulate", plan, "--json", "--controller", "gcbf+",
+                    "--controller-checkpoint", checkpoint)
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.stdout)["pairs"] == 2
