@@ -66,3 +66,21 @@ class TraceError(MastlError):
 
 class InputFileError(MastlError):
     """A file the user named cannot be read or written."""
+
+
+def read_user_file(path, what: str, binary: bool = False):
+    """The contents of a file the user named (text, or bytes with `binary`); a missing,
+    unreadable or non-UTF-8 file is an InputFileError that names `what` it should have been."""
+    from pathlib import Path
+
+    path = Path(path)
+    try:
+        return path.read_bytes() if binary else path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputFileError(f"{what} {path} does not exist") from None
+    except IsADirectoryError:
+        raise InputFileError(f"{path} is a directory, not a {what}") from None
+    except UnicodeDecodeError:
+        raise InputFileError(f"{what} {path} is not UTF-8 text") from None
+    except OSError as error:
+        raise InputFileError(f"cannot read {what} {path}: {error.strerror}") from None

@@ -8,6 +8,7 @@ at each published step, and the "mastl.scene" metadata record the static scene, 
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import struct
@@ -20,7 +21,7 @@ from mcap.writer import MCAP0_MAGIC, Writer
 
 from mastl_cli import __version__
 from mastl_cli.dsl.spec import Ball, Box, Diamond, Region
-from mastl_cli.errors import InputFileError
+from mastl_cli.errors import InputFileError, read_user_file
 from mastl_cli.io.atomic import atomic_output
 from mastl_cli.io.scene import Obstacles, RunLog, agent_colors
 
@@ -338,15 +339,7 @@ def write_run_mcap(path: str | Path, log: RunLog, every: int = 1) -> None:
 def read_run_mcap(path: str | Path) -> RunLog:
     """The run in an MCAP file that write_run_mcap wrote, at the rows it published."""
     path = Path(path)
-    try:
-        handle = path.open("rb")
-    except FileNotFoundError:
-        raise InputFileError(f"run log {path} does not exist") from None
-    except IsADirectoryError:
-        raise InputFileError(f"{path} is a directory, not a run log") from None
-    except OSError as error:
-        raise InputFileError(f"cannot read run log {path}: {error.strerror}") from None
-    with handle:
+    with io.BytesIO(read_user_file(path, "run log", binary=True)) as handle:
         if handle.read(len(MCAP0_MAGIC)) != MCAP0_MAGIC:
             raise InputFileError(f"{path} is not an MCAP file")
         handle.seek(0)

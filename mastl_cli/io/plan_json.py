@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mastl_cli.errors import InputFileError, MastlError
+from mastl_cli.errors import MastlError, read_user_file
 
 FORMAT = "mastl-plan"
 VERSION = 1
@@ -180,15 +180,7 @@ def plan_from_dict(data, where: str = "the plan") -> Plan:
 
 
 def read_plan(path: str | Path) -> Plan:
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputFileError(f"plan file {path} does not exist") from None
-    except IsADirectoryError:
-        raise InputFileError(f"{path} is a directory, not a plan file") from None
-    except (OSError, UnicodeDecodeError) as error:
-        raise InputFileError(f"cannot read plan file {path}: {error}") from None
+    text = read_user_file(path, "plan file")
     try:
         data = json.loads(text)
     except json.JSONDecodeError as error:

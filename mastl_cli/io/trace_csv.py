@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import csv
+import io
 import math
 from pathlib import Path
 
 import numpy as np
 
-from mastl_cli.errors import InputFileError, TraceError
+from mastl_cli.errors import TraceError, read_user_file
 
 SIGNAL_COLUMNS = ("x", "y")
 
@@ -16,15 +17,11 @@ SIGNAL_COLUMNS = ("x", "y")
 def read_trace(path: str | Path) -> np.ndarray:
     """The x, y columns of a CSV file as a [time, 2] float array (other columns are ignored)."""
     path = Path(path)
+    text = read_user_file(path, "trace file")
     try:
-        with path.open(newline="", encoding="utf-8") as handle:
-            rows = list(csv.reader(handle))
-    except FileNotFoundError:
-        raise InputFileError(f"trace file {path} does not exist") from None
-    except IsADirectoryError:
-        raise InputFileError(f"{path} is a directory, not a trace file") from None
-    except (OSError, UnicodeDecodeError, csv.Error) as error:
-        raise InputFileError(f"cannot read trace file {path}: {error}") from None
+        rows = list(csv.reader(io.StringIO(text, newline="")))
+    except csv.Error as error:
+        raise TraceError(f"trace file {path} is not CSV: {error}") from None
     rows = [row for row in rows if any(cell.strip() for cell in row)]
     if not rows:
         raise TraceError(f"trace file {path} is empty; it needs a header line 'x,y' and rows")
