@@ -27,14 +27,15 @@ def get_controller(name: str, env: Env):
 def resolve_controller(kind: str | None, env: Env, checkpoint: Path | None = None):
     """(controller, weights, kind) for a CLI's --controller and --controller-checkpoint.
 
-    No kind: gcbf+ where a checkpoint is given or shipped for the env, else nominal.
+    No kind: gcbf+ where a checkpoint is given or a finished one is shipped for the env, else
+    nominal.
     """
-    from mastl_cli.control.checkpoints import load_gcbf, shipped_controller_dir
+    from mastl_cli.control.checkpoints import load_gcbf, shipped_controller_dir, \
+        training_finished
 
     shipped = shipped_controller_dir(env.name)
     if kind is None:
-        kind = "gcbf+" if checkpoint is not None or (shipped / "metadata.json").is_file() \
-            else "nominal"
+        kind = "gcbf+" if checkpoint is not None or training_finished(shipped) else "nominal"
     if kind != "gcbf+":
         if checkpoint is not None:
             raise MastlError(f"--controller-checkpoint is for gcbf+, not {kind}")

@@ -20,6 +20,16 @@ def shipped_controller_dir(env_name: str) -> Path:
     return SHIPPED / env_name
 
 
+def training_finished(directory: Path) -> bool:
+    """Whether `directory` holds a GCBF+ checkpoint whose training ran to its end (a run that
+    is still going, or was stopped, leaves iterations_done short of the planned iterations)."""
+    if not (directory / "metadata.json").is_file():
+        return False
+    metadata = read_metadata(directory)
+    return metadata.get("kind") == KIND and metadata.get("iterations_done", 0) >= metadata.get(
+        "training", {}).get("iterations", float("inf"))
+
+
 def network_metadata(config: GcbfConfig) -> dict:
     return dataclasses.asdict(config)
 
