@@ -11,6 +11,7 @@ checkpoint of it resumes bit-for-bit.
 from __future__ import annotations
 
 import dataclasses
+import time
 from dataclasses import dataclass
 from typing import Callable, NamedTuple
 
@@ -21,7 +22,10 @@ from jax import Array
 
 from mastl_cli.control.gcbf import (GcbfConfig, gcbf_actions, gcbf_loss, init_weights,
                                     unsafe_agents, safe_labels)
+from mastl_cli.control.checkpoints import KIND, network_metadata
 from mastl_cli.envs import Env, EnvState, WorldParams
+from mastl_cli.io.checkpoint import (CheckpointError, load_checkpoint, load_train_state,
+                                     save_checkpoint)
 
 
 @dataclass(frozen=True)
@@ -141,8 +145,6 @@ def make_train(env: Env, gcbf: GcbfConfig, config: TrainConfig) -> Trainer:
 
 def _metadata(env: Env, gcbf: GcbfConfig, config: TrainConfig, seconds: float,
               iteration: int, command: str) -> dict:
-    from mastl_cli.control.checkpoints import KIND, network_metadata
-
     return {"kind": KIND, "env": env.name, "network": network_metadata(gcbf),
             "training": dataclasses.asdict(config), "iterations_done": iteration,
             "training_time_s": round(seconds, 1), "command": command}
@@ -156,12 +158,6 @@ def run_training(env: Env, gcbf: GcbfConfig, config: TrainConfig, out_dir, *,
     the end, and when `should_stop()` turns true (Ctrl-C, SIGTERM). With `resume`, continue
     bit-for-bit from the checkpoint in out_dir, which must have been made with the same
     configs."""
-    import time
-
-    from mastl_cli.control.checkpoints import KIND, network_metadata
-    from mastl_cli.io.checkpoint import (CheckpointError, load_checkpoint, load_train_state,
-                                         save_checkpoint)
-
     trainer = make_train(env, gcbf, config)
     state = trainer.init()
     seconds = 0.0
