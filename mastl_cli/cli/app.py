@@ -10,8 +10,10 @@ from typer.core import TyperGroup
 from mastl_cli import __version__
 from mastl_cli.cli.compile_cmd import compile_command
 from mastl_cli.cli.eval_controller_cmd import eval_controller_command
+from mastl_cli.cli.plan_cmd import plan_command
 from mastl_cli.cli.render_cmd import render_command
 from mastl_cli.cli.simulate_cmd import simulate_command
+from mastl_cli.cli.train_cmd import train_command
 from mastl_cli.cli.train_controller_cmd import train_controller_command
 from mastl_cli.errors import MastlError, SpecError
 
@@ -59,6 +61,8 @@ def _root(version: bool = typer.Option(False, "--version", callback=_show_versio
 
 
 app.command("compile")(compile_command)
+app.command("train")(train_command)
+app.command("plan")(plan_command)
 app.command("simulate")(simulate_command)
 app.command("render")(render_command)
 app.command("train-controller")(train_controller_command)

@@ -75,7 +75,7 @@ def train_controller_command(
             out.parent.mkdir(parents=True, exist_ok=True)
     if not out.parent.is_dir():  # found out now, not at the first checkpoint
         raise MastlError(f"cannot write checkpoint {out}: folder {out.parent} does not exist")
-    command = _command_line(ctx)
+    command = command_line(ctx)
     stderr = typer.get_text_stream("stderr")
 
     with stop_on_signals() as stop_requested, progress_bar(
@@ -101,7 +101,7 @@ def train_controller_command(
                            f"checkpoint in {out}")
 
 
-def _command_line(ctx: typer.Context) -> str:
+def command_line(ctx: typer.Context) -> str:
     """The command with every option spelled out, to record how a checkpoint was made."""
     words = ctx.command_path.split()
     for param in ctx.command.params:

@@ -11,7 +11,6 @@ checkpoint of it resumes bit-for-bit.
 from __future__ import annotations
 
 import dataclasses
-import time
 from dataclasses import dataclass
 from typing import Callable, NamedTuple
 
@@ -26,6 +25,7 @@ from mastl_cli.control.checkpoints import KIND, network_metadata
 from mastl_cli.envs import Env, EnvState, WorldParams
 from mastl_cli.io.checkpoint import (CheckpointError, load_checkpoint, load_train_state,
                                      save_checkpoint)
+from mastl_cli.io.training_loop import run_resumable
 
 
 @dataclass(frozen=True)
@@ -170,21 +170,12 @@ def run_training(env: Env, gcbf: GcbfConfig, config: TrainConfig, out_dir, *,
             raise CheckpointError(f"checkpoint {out_dir} has no training state to resume")
         seconds = float(metadata.get("training_time_s", 0.0))
 
-    def save():
-        iteration = int(state.iteration)
+    def save(state: TrainState, seconds: float) -> None:
         save_checkpoint(out_dir, state.weights,
-                        _metadata(env, gcbf, config, seconds, iteration, command),
+                        _metadata(env, gcbf, config, seconds, int(state.iteration), command),
                         train_state=state)
 
-    started = time.perf_counter()
-    done_before = seconds
-    while int(state.iteration) < config.iterations and not should_stop():
-        state, metrics = trainer.iterate(state)
-        iteration = int(state.iteration)
-        seconds = done_before + time.perf_counter() - started
-        if on_progress is not None:
-            on_progress(iteration, config.iterations, {k: float(v) for k, v in metrics.items()})
-        if iteration % checkpoint_every == 0:
-            save()
-    save()
-    return state
+    return run_resumable(trainer.iterate, state, total=config.iterations,
+                         iteration_of=lambda s: int(s.iteration), save=save,
+                         seconds_before=seconds, checkpoint_every=checkpoint_every,
+                         on_progress=on_progress, should_stop=should_stop)

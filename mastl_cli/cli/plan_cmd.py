@@ -1,0 +1,95 @@
+"""`mastl plan`: waypoints for every agent of one episode, as a plan JSON (mastl-plan(5))."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from mastl_cli.errors import MastlError
+
+LEARNED = ("gnn-ode", "ode")
+
+
+def plan_command(
+    spec_path: Path = typer.Argument(..., metavar="SPEC", help="The .stl spec to plan for."),
+    env_name: str = typer.Option(..., "--env", metavar="ENV", help="si, di or dubins."),
+    n_agents: int = typer.Option(..., "--n", metavar="N", help="Number of agents."),
+    seed: int = typer.Option(0, "--seed", metavar="S",
+                             help="Episode seed: the same seed gives the same starts for "
+                                  "every planner."),
+    planner: str = typer.Option("gnn-ode", "--planner", metavar="KIND",
+                                help="gnn-ode, ode (learned), milp or milp-shared."),
+    checkpoint: Optional[Path] = typer.Option(
+        None, "--checkpoint", metavar="DIR",
+        help="Planner checkpoint (default: the one shipped for the spec's stem and ENV)."),
+    obstacles: int = typer.Option(0, "--obstacles", metavar="M", help="Obstacles."),
+    area: float = typer.Option(4.0, "--area", metavar="L",
+                               help="Side of the square area agents start in."),
+    output: Optional[Path] = typer.Option(None, "-o", "--output", metavar="PLAN.json",
+                                          help="Write the plan here instead of stdout."),
+    repeats: int = typer.Option(20, "--repeats", metavar="R",
+                                help="Warm planning runs averaged for planning_time_s "
+                                     "(learned planners)."),
+):
+    """Plan waypoints for N agents from the episode's random starts and print the plan JSON
+    (or write it with -o).
+
+    planning_time_s is the warm mean over --repeats runs (block_until_ready) for the learned
+    planners. The same seed gives bit-identical waypoints.
+    """
+    from mastl_cli.cli.outputs import check_writable
+
+    if n_agents < 1 or repeats < 1 or obstacles < 0 or not area > 0:
+        raise MastlError("--n and --repeats must be >= 1, --obstacles >= 0 and --area > 0")
+    if planner not in LEARNED:
+        raise MastlError(f"unknown planner '{planner}'; choose one of {', '.join(LEARNED)}")
+    if output is not None:
+        check_writable(output)
+
+    import numpy as np
+
+    from mastl_cli.dsl import load_spec
+    from mastl_cli.envs import get_env
+    from mastl_cli.io.atomic import atomic_write_text
+    from mastl_cli.io.plan_json import Plan, plan_to_json
+    from mastl_cli.planning.episodes import planning_episode, planning_params
+
+    spec = load_spec(spec_path)
+    env = get_env(env_name)
+    params = planning_params(env, obstacles, area)
+    episode = planning_episode(env, params, n_agents, seed)
+    waypoints, seconds, status = _learned_plan(spec, env, params, episode, planner,
+                                               checkpoint, repeats)
+    plan = Plan(spec_path=str(spec_path), spec_text=spec.source, env=env.name, seed=seed,
+                interval=spec.plan.interval, planner=planner, area_size=area,
+                obstacle_centers=np.asarray(episode.obstacles.centers, np.float64),
+                obstacle_half_sizes=np.asarray(episode.obstacles.half_sizes, np.float64),
+                obstacle_angles=np.asarray(episode.obstacles.angles, np.float64),
+                start_states=np.asarray(episode.agents, np.float64),
+                waypoints=np.asarray(waypoints, np.float64), planning_time_s=seconds,
+                agent_status=status)
+    text = plan_to_json(plan)
+    if output is None:
+        typer.echo(text, nl=False)
+    else:
+        atomic_write_text(output, text)
+
+
+def _learned_plan(spec, env, params, episode, planner, checkpoint, repeats):
+    import jax
+
+    from mastl_cli.planning.checkpoints import load_planner, resolve_planner_checkpoint
+    from mastl_cli.planning.planner import plan_waypoints
+    from mastl_cli.planning.timing import time_warm
+
+    directory = resolve_planner_checkpoint(spec, env, planner, checkpoint)
+    config, weights, _ = load_planner(directory, spec, env)
+    if config.kind != planner:
+        raise MastlError(f"checkpoint {directory} is a {config.kind} planner, not {planner}; "
+                         f"pass --planner {config.kind} or another --checkpoint")
+    plan = jax.jit(lambda weights, state: plan_waypoints(weights, state, env, params, config,
+                                                         spec.plan.length))
+    timed = time_warm(plan, weights, episode, repeats=repeats)
+    return timed.result, timed.mean_s, None

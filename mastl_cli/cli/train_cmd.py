@@ -1,0 +1,129 @@
+"""`mastl train`: train a learned planner (GNN-ODE or ODE) on one spec, with checkpoints."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from mastl_cli.cli.interrupts import stop_on_signals
+from mastl_cli.cli.render import stdout_console
+from mastl_cli.cli.train_controller_cmd import command_line
+from mastl_cli.errors import MastlError
+
+
+def train_command(
+    ctx: typer.Context,
+    spec_path: Path = typer.Argument(..., metavar="SPEC", help="The .stl spec to plan for."),
+    env_name: str = typer.Option(..., "--env", metavar="ENV", help="si, di or dubins."),
+    planner: str = typer.Option("gnn-ode", "--planner", metavar="KIND",
+                                help="gnn-ode (the paper's) or ode (its ablation)."),
+    n_agents: int = typer.Option(8, "--n", metavar="N", help="Agents per training episode."),
+    obstacles: int = typer.Option(0, "--obstacles", metavar="M",
+                                  help="Obstacles per training episode."),
+    steps: Optional[int] = typer.Option(None, "--steps", metavar="STEPS",
+                                        help="Adam steps (default 3000)."),
+    achievability: str = typer.Option(
+        "code", "--achievability", metavar="FORM",
+        help="Achievability loss: code (k steps toward the first waypoint, the paper's "
+             "code), paper (the whole plan followed in closed loop) or none."),
+    separation: float = typer.Option(
+        10.0, "--separation-weight", metavar="W",
+        help="Weight of the loss that keeps agents' waypoints apart at equal plan times."),
+    controller_checkpoint: Optional[Path] = typer.Option(
+        None, "--controller-checkpoint", metavar="DIR",
+        help="GCBF+ controller to plan for (default: the one shipped for ENV)."),
+    out: Optional[Path] = typer.Option(None, "--out", metavar="DIR",
+                                       help="Checkpoint directory (default "
+                                            "checkpoints/planner/SPEC/ENV/PLANNER)."),
+    resume: Optional[Path] = typer.Option(None, "--resume", metavar="DIR",
+                                          help="Continue bit-for-bit from this checkpoint."),
+    seed: int = typer.Option(0, "--seed", help="Seed of weights and episodes."),
+    checkpoint_every: int = typer.Option(100, "--checkpoint-every", metavar="K",
+                                         help="Save every K steps."),
+    width: int = typer.Option(64, "--width", metavar="W",
+                              help="Width of the GNN layers (gnn-ode)."),
+):
+    """Train a planner that writes every agent a waypoint sequence satisfying SPEC, through
+    the frozen GCBF+ controller.
+
+    Shows the loss and the plans' smooth and exact robustness on stderr; saves the checkpoint
+    atomically every --checkpoint-every steps, at the end and on Ctrl-C or SIGTERM. The
+    checkpoint records the spec's text hash: it plans for that spec only.
+    """
+    from mastl_cli.cli.progress import progress_bar
+    from mastl_cli.control import resolve_controller
+    from mastl_cli.dsl import load_spec
+    from mastl_cli.envs import get_env
+    from mastl_cli.io.checkpoint import CheckpointError, read_metadata
+    from mastl_cli.nn.gnn import GnnConfig
+    from mastl_cli.planning.checkpoints import (KIND, config_from_metadata,
+                                                shipped_planner_dir)
+    from mastl_cli.planning.planner import PlannerConfig
+    from mastl_cli.planning.train_planner import PlannerTrainConfig, run_planner_training
+
+    spec = load_spec(spec_path)
+    env = get_env(env_name)
+    if n_agents < 1 or obstacles < 0 or checkpoint_every < 1 or width < 1 or separation < 0:
+        raise MastlError("--n, --checkpoint-every and --width must be >= 1, --obstacles and "
+                         "--separation-weight >= 0")
+    if resume is not None:
+        if out is not None and out != resume:
+            raise MastlError("--resume continues in its own directory; leave out --out")
+        recorded = read_metadata(resume)
+        if recorded["kind"] != KIND:
+            raise CheckpointError(f"{resume} holds a {recorded['kind']}, not a planner; pass "
+                                  "a directory made by mastl train")
+        config = PlannerTrainConfig(**recorded["training"])
+        if steps is not None and steps != config.steps:
+            raise MastlError(f"{resume} was started with --steps {config.steps}; a resumed "
+                             "run keeps it (its learning-rate schedule depends on it)")
+        planner_config = config_from_metadata(recorded["network"])
+        out = resume
+    else:
+        planner_config = PlannerConfig(kind=planner, gnn=GnnConfig(width=width, layers=2))
+        config = PlannerTrainConfig(
+            n_agents=n_agents, n_obstacles=obstacles, achievability=achievability,
+            lambda_sep=separation, seed=seed, **({} if steps is None else {"steps": steps}))
+        if out is None:
+            out = shipped_planner_dir(spec, env.name, planner)
+            out.mkdir(parents=True, exist_ok=True)
+    if not out.parent.is_dir():
+        raise MastlError(f"cannot write checkpoint {out}: folder {out.parent} does not exist")
+    policy, weights, kind = resolve_controller("gcbf+", env, controller_checkpoint)
+    controller_record = _controller_record(controller_checkpoint, env.name)
+    stderr = typer.get_text_stream("stderr")
+    with stop_on_signals() as stop_requested, progress_bar(
+            f"training {planner_config.kind} on {spec_path.name} ({env.name})") as on_progress:
+        def report(done: int, total: int, metrics: dict) -> None:
+            on_progress(done, total)
+            if done % 50 == 0 or done == total:
+                stderr.write(f"step {done}/{total}: loss {metrics['loss']:.4f}, robustness "
+                             f"smooth {metrics['robustness_smooth']:.3f} exact "
+                             f"{metrics['robustness_exact']:.3f}, plans satisfied "
+                             f"{metrics['satisfied']:.2f}, achievability "
+                             f"{metrics['achievability']:.4f}, separation "
+                             f"{metrics['separation']:.4f}\n")
+                stderr.flush()
+
+        state = run_planner_training(env, spec, planner_config, config, policy, weights,
+                                     controller_record, out, resume=resume is not None,
+                                     checkpoint_every=checkpoint_every,
+                                     command=command_line(ctx), on_progress=report,
+                                     should_stop=stop_requested)
+    done = int(state.iteration)
+    status = "finished" if done >= config.steps else "stopped (continue with --resume)"
+    stdout_console().print(f"{status} at step {done}/{config.steps}; checkpoint in {out}")
+
+
+def _controller_record(checkpoint: Path | None, env_name: str) -> dict:
+    """Which controller the planner was trained through (its directory and weights hash)."""
+    from mastl_cli.control.checkpoints import shipped_controller_dir
+    from mastl_cli.io.checkpoint import read_metadata
+
+    directory = checkpoint or shipped_controller_dir(env_name)
+    recorded = read_metadata(directory)
+    return {"directory": str(directory), "weights_sha256":
+            recorded.get("files", {}).get("weights.npz", {}).get("sha256")}

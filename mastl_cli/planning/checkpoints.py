@@ -1,0 +1,79 @@
+"""Saving and loading learned planners: checkpoints/planner/{spec}/{env}/{planner}/ by default.
+
+A planner is trained for one spec: its metadata records the spec's text hash, and loading for
+a spec with another text is refused (the weights encode where that spec's regions are).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import jax
+
+from mastl_cli.dsl.spec import Spec
+from mastl_cli.envs import Env
+from mastl_cli.io.checkpoint import CheckpointError, load_checkpoint, read_metadata
+from mastl_cli.nn.gnn import GnnConfig
+from mastl_cli.planning.planner import PlannerConfig, init_planner
+
+KIND = "planner"
+SHIPPED = Path(__file__).resolve().parents[2] / "checkpoints" / "planner"
+
+
+def spec_name(spec: Spec) -> str:
+    """The name shipped checkpoints are filed under: the spec file's stem."""
+    return Path(spec.filename).stem
+
+
+def shipped_planner_dir(spec: Spec, env_name: str, planner: str) -> Path:
+    return SHIPPED / spec_name(spec) / env_name / planner
+
+
+def network_metadata(config: PlannerConfig) -> dict:
+    return dataclasses.asdict(config)
+
+
+def config_from_metadata(network: dict) -> PlannerConfig:
+    return PlannerConfig(**{**network, "gnn": GnnConfig(**network["gnn"]),
+                            "ode_hidden": tuple(network["ode_hidden"])})
+
+
+def spec_metadata(spec: Spec) -> dict:
+    return {"name": spec_name(spec), "path": spec.filename, "sha256": spec.sha256}
+
+
+def load_planner(directory: str | Path, spec: Spec, env: Env,
+                 option: str = "--checkpoint") -> tuple[PlannerConfig, dict, dict]:
+    """(config, weights, metadata) of a planner checkpoint trained for this spec and env."""
+    directory = Path(directory)
+    recorded = read_metadata(directory)
+    if recorded["kind"] != KIND:
+        raise CheckpointError(f"checkpoint {directory} holds a {recorded['kind']}, not a "
+                              f"planner; pass {option} with a directory made by mastl train")
+    trained_for = recorded.get("spec", {})
+    if trained_for.get("sha256") != spec.sha256:
+        raise CheckpointError(
+            f"checkpoint {directory} was trained for spec {trained_for.get('path', '?')} "
+            f"(sha256 {str(trained_for.get('sha256'))[:12]}...), not for {spec.filename} "
+            f"(sha256 {spec.sha256[:12]}...); train one with mastl train {spec.filename} "
+            f"--env {env.name}")
+    config = config_from_metadata(recorded["network"])
+    template = init_planner(jax.random.PRNGKey(0), env, config)
+    weights, metadata = load_checkpoint(directory, kind=KIND, expect={"env": env.name},
+                                        template=template, option=option)
+    return config, weights, metadata
+
+
+def resolve_planner_checkpoint(spec: Spec, env: Env, planner: str,
+                               checkpoint: Path | None) -> Path:
+    """The directory to load: the given one, or the one shipped for this spec, env, planner."""
+    if checkpoint is not None:
+        return checkpoint
+    shipped = shipped_planner_dir(spec, env.name, planner)
+    if not (shipped / "metadata.json").is_file():
+        raise CheckpointError(
+            f"no {planner} planner is shipped for spec '{spec_name(spec)}' on env "
+            f"'{env.name}' (looked in {shipped}); train one with mastl train {spec.filename} "
+            f"--env {env.name} --planner {planner}, or pass --checkpoint DIR")
+    return shipped

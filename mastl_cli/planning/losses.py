@@ -1,0 +1,130 @@
+"""The planner's losses: smooth STL robustness of the plan and achievability under GCBF+.
+
+L = -lambda_stl * robustness~(spec, plan) + lambda_ach * D(rollout, plan), averaged over agents
+and episodes. Two forms of D, both rolled out through the (frozen) safe controller and the
+dynamics, with gradients through both:
+  paper  the paper's definition: the agents follow the whole plan synchronously, heading for
+         g_t during steps [k t, k (t + 1)), and D = sum_t ||p(k (t + 1)) - g_t||_2. (The paper
+         writes p(k t); we compare g_t with the position at the end of its own segment, the
+         first step at which the follower would accept it, so D = 0 is reachable.) Each
+         k-step segment is rematerialised (jax.checkpoint) so memory stays O(T) states.
+  code   the paper's code's cheaper form: k steps toward g_0 only, squared distance.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from mastl_cli.envs import Env, EnvState, WorldParams
+from mastl_cli.stl import CompiledSpec
+
+ACHIEVABILITY = ("paper", "code", "none")
+
+
+def stl_robustness(spec: CompiledSpec, waypoints: Array, temperature: float,
+                   operator: str) -> Array:
+    """Smooth robustness of each agent's plan [..., N] (spec time t = waypoint t)."""
+    return spec.robustness(waypoints, temperature, operator)
+
+
+def follow_synchronously(env: Env, params: WorldParams, controller: Callable, weights,
+                         start: EnvState, waypoints: Array, interval: int,
+                         segments: int) -> Array:
+    """Positions [N, segments, 2] at the end of each k-step segment, heading for waypoint t
+    during segment t (one episode; gradients flow through controller and dynamics)."""
+
+    @jax.checkpoint
+    def segment(agents, goal):
+        def step(agents, _):
+            state = start._replace(agents=agents, goals=goal)
+            return env.step(state, controller(weights, state, params), params).agents, None
+
+        agents, _ = jax.lax.scan(step, agents, None, length=interval)
+        return agents, agents[:, :2]
+
+    goals = jnp.swapaxes(waypoints[:, :segments], 0, 1)  # [segments, N, 2]
+    _, positions = jax.lax.scan(segment, start.agents, goals)
+    return jnp.swapaxes(positions, 0, 1)
+
+
+def achievability(kind: str, env: Env, params: WorldParams, controller: Callable, weights,
+                  start: EnvState, waypoints: Array, interval: int) -> Array:
+    """D per agent [N] for one episode."""
+    if kind == "none":
+        return jnp.zeros(waypoints.shape[0], waypoints.dtype)
+    segments = waypoints.shape[1] if kind == "paper" else 1
+    reached = follow_synchronously(env, params, controller, weights, start, waypoints,
+                                   interval, segments)
+    gap_sq = jnp.sum((reached - waypoints[:, :segments]) ** 2, axis=-1)
+    if kind == "code":
+        return gap_sq[:, 0]
+    # sqrt(x + eps): the norm's gradient is undefined at 0
+    return jnp.sum(jnp.sqrt(gap_sq + 1e-8), axis=-1)
+
+
+def _closeness(offsets: Array, distance: float) -> Array:
+    """Sum of relu(distance - |offset|)^2 over offsets [N, N, ...] between different agents."""
+    gaps = jnp.sqrt(jnp.sum(offsets**2, axis=-1) + 1e-8)  # sqrt(x + eps): smooth at 0
+    others = ~jnp.eye(offsets.shape[0], dtype=bool).reshape(offsets.shape[:2] + (1,) * (
+        gaps.ndim - 2))
+    return jnp.sum(jnp.where(others, jax.nn.relu(distance - gaps) ** 2, 0.0))
+
+
+def separation(waypoints: Array, distance: float) -> Array:
+    """Crowding of one episode's plan [N, T+1, 2]: sum over agent pairs of
+    relu(distance - ||g_t^i - g_t^j||)^2, averaged over t and agents. Agents whose waypoints
+    coincide queue and block each other under the safe controller; this keeps them apart at
+    equal plan times (all agents of a spec visit its regions at similar t)."""
+    n_agents, n_times = waypoints.shape[:2]
+    offsets = waypoints[:, None] - waypoints[None, :]
+    return _closeness(offsets, distance) / (2 * n_agents * n_times)
+
+
+def parking(waypoints: Array, distance: float) -> Array:
+    """How much agents that have finished block the others, for one episode's plan: a finished
+    agent stops at its last waypoint and stays there, so that point should keep `distance`
+    from every waypoint of every other agent, at any plan time. Sum over (i, j != i, t) of
+    relu(distance - ||g_T^i - g_t^j||)^2, averaged over agents and times."""
+    n_agents, n_times = waypoints.shape[:2]
+    offsets = waypoints[:, None, -1:] - waypoints[None, :, :]
+    return _closeness(offsets, distance) / (n_agents * n_times)
+
+
+class PlanLoss(NamedTuple):
+    total: Array
+    robustness: Array  # mean smooth robustness
+    achievability: Array  # mean D
+    separation: Array  # mean crowding
+    parking: Array  # mean blocking by finished agents
+
+
+def planner_loss(waypoints: Array, starts: EnvState, *, spec: CompiledSpec, env: Env,
+                 params: WorldParams, controller: Callable, controller_weights,
+                 interval: int, kind: str, temperature: float, operator: str,
+                 lambda_stl: float, lambda_ach: float, separation_distance: float = 0.0,
+                 lambda_sep: float = 0.0, robustness_target: float | None = None,
+                 lambda_park: float = 0.0) -> PlanLoss:
+    """Loss of a batch of plans [B, N, T+1, 2] from their episodes' start states [B, ...].
+
+    With `robustness_target`, robustness counts only up to it (the STL term is a hinge): a plan
+    robust enough leaves the other terms to act, and every agent's plan, not the average, is
+    pushed to the target. Reach positions lie within the goal radius of their waypoints, so a
+    target above the goal radius is what makes the followed trajectory satisfy the spec."""
+    robustness = stl_robustness(spec, waypoints, temperature, operator)
+    if robustness_target is not None:
+        robustness = jnp.minimum(robustness, robustness_target)
+    frozen = jax.lax.stop_gradient(controller_weights)
+    gaps = jax.vmap(lambda start, plan: achievability(
+        kind, env, params, controller, frozen, start, plan, interval))(starts, waypoints)
+    zero = jnp.zeros((), waypoints.dtype)
+    crowding = jnp.mean(jax.vmap(lambda plan: separation(plan, separation_distance))(
+        waypoints)) if lambda_sep else zero
+    blocking = jnp.mean(jax.vmap(lambda plan: parking(plan, separation_distance))(
+        waypoints)) if lambda_park else zero
+    rho, d = jnp.mean(robustness), jnp.mean(gaps)
+    total = -lambda_stl * rho + lambda_ach * d + lambda_sep * crowding + lambda_park * blocking
+    return PlanLoss(total, rho, d, crowding, blocking)

@@ -1,0 +1,160 @@
+"""Training a learned planner on one spec: make_train returns pure, jitted pieces.
+
+One step samples `batch_size` fresh episodes (random starts, and obstacles if asked), plans
+them all in one vmapped forward pass, and takes one Adam step on the planner loss
+(mastl_cli.planning.losses) through the frozen GCBF+ controller. The TrainState is a pytree,
+so a checkpoint of it resumes bit-for-bit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+from jax import Array
+
+from mastl_cli.dsl.spec import Spec
+from mastl_cli.envs import Env, WorldParams
+from mastl_cli.errors import MastlError
+from mastl_cli.io.checkpoint import (CheckpointError, load_checkpoint, load_train_state,
+                                     save_checkpoint)
+from mastl_cli.io.training_loop import run_resumable
+from mastl_cli.planning.checkpoints import KIND, network_metadata, spec_metadata
+from mastl_cli.planning.losses import ACHIEVABILITY, planner_loss
+from mastl_cli.planning.planner import PlannerConfig, init_planner, plan_waypoints
+from mastl_cli.stl import SMOOTH_OPERATORS, CompiledSpec, compile_spec
+
+
+@dataclass(frozen=True)
+class PlannerTrainConfig:
+    n_agents: int = 8
+    n_obstacles: int = 0
+    area_size: float = 4.0
+    batch_size: int = 16  # episodes per Adam step
+    steps: int = 3000
+    learning_rate: float = 1e-3
+    final_learning_rate: float = 1e-4
+    grad_clip: float = 1.0
+    achievability: str = "code"
+    lambda_stl: float = 0.5
+    lambda_ach: float = 10.0
+    lambda_sep: float = 0.0
+    lambda_park: float = 0.0
+    separation_distance: float = 0.4  # waypoints of two agents at one plan time, at least
+    robustness_target: float | None = None  # robustness counts up to this (a hinge)
+    temperature: float = 3.0  # hardness of the smooth max/min
+    operator: str = "softmax"
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.achievability not in ACHIEVABILITY:
+            raise MastlError(f"unknown achievability loss '{self.achievability}'; choose one "
+                             f"of {', '.join(ACHIEVABILITY)}")
+        if self.operator not in SMOOTH_OPERATORS:
+            raise MastlError(f"unknown smooth operator '{self.operator}'; choose one of "
+                             f"{', '.join(SMOOTH_OPERATORS)}")
+
+
+class PlannerTrainState(NamedTuple):
+    weights: dict
+    opt_state: optax.OptState
+    key: Array
+    iteration: Array  # int scalar
+
+
+class PlannerTrainer(NamedTuple):
+    init: Callable[[], PlannerTrainState]
+    iterate: Callable[[PlannerTrainState], tuple[PlannerTrainState, dict]]  # jitted
+    params: WorldParams
+
+
+def training_params(env: Env, config: PlannerTrainConfig) -> WorldParams:
+    return dataclasses.replace(env.params, n_obstacles=config.n_obstacles,
+                               area_size=config.area_size)
+
+
+def make_train(env: Env, spec: CompiledSpec, length: int, interval: int,
+               planner: PlannerConfig, config: PlannerTrainConfig, controller: Callable,
+               controller_weights) -> PlannerTrainer:
+    params = training_params(env, config)
+    schedule = optax.cosine_decay_schedule(config.learning_rate, config.steps,
+                                           config.final_learning_rate / config.learning_rate)
+    optimizer = optax.chain(optax.clip_by_global_norm(config.grad_clip),
+                            optax.adamw(schedule, weight_decay=1e-4))
+    optimizer = optax.apply_if_finite(optimizer, max_consecutive_errors=1_000_000)
+    reset = jax.vmap(lambda key: env.reset(key, params, config.n_agents))
+    plan = jax.vmap(lambda weights, state: plan_waypoints(weights, state, env, params, planner,
+                                                          length), in_axes=(None, 0))
+
+    def init() -> PlannerTrainState:
+        weight_key, key = jax.random.split(jax.random.PRNGKey(config.seed))
+        weights = init_planner(weight_key, env, planner)
+        return PlannerTrainState(weights, optimizer.init(weights), key,
+                                 jnp.zeros((), jnp.int32))
+
+    def loss_fn(weights, starts):
+        waypoints = plan(weights, starts)
+        loss = planner_loss(waypoints, starts, spec=spec, env=env, params=params,
+                            controller=controller, controller_weights=controller_weights,
+                            interval=interval, kind=config.achievability,
+                            temperature=config.temperature, operator=config.operator,
+                            lambda_stl=config.lambda_stl, lambda_ach=config.lambda_ach,
+                            separation_distance=config.separation_distance,
+                            lambda_sep=config.lambda_sep,
+                            robustness_target=config.robustness_target,
+                            lambda_park=config.lambda_park)
+        return loss.total, (loss, waypoints)
+
+    def iterate(state: PlannerTrainState) -> tuple[PlannerTrainState, dict]:
+        key, episode_key = jax.random.split(state.key)
+        starts = reset(jax.random.split(episode_key, config.batch_size))
+        (_, (loss, waypoints)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
+            state.weights, starts)
+        updates, opt_state = optimizer.update(grads, state.opt_state, state.weights)
+        exact = spec.robustness(waypoints)
+        metrics = {"loss": loss.total, "robustness_smooth": loss.robustness,
+                   "robustness_exact": jnp.mean(exact),
+                   "satisfied": jnp.mean(exact >= 0), "achievability": loss.achievability,
+                   "separation": loss.separation, "parking": loss.parking}
+        return PlannerTrainState(optax.apply_updates(state.weights, updates), opt_state, key,
+                                 state.iteration + 1), metrics
+
+    return PlannerTrainer(init, jax.jit(iterate), params)
+
+
+def run_planner_training(env: Env, spec: Spec, planner: PlannerConfig,
+                         config: PlannerTrainConfig, controller: Callable, controller_weights,
+                         controller_record: dict, out_dir, *, resume: bool = False,
+                         checkpoint_every: int = 100, command: str = "",
+                         on_progress: Callable[[int, int, dict], None] | None = None,
+                         should_stop: Callable[[], bool] = lambda: False) -> PlannerTrainState:
+    """Train to config.steps with periodic atomic checkpoints (and one on should_stop()); with
+    `resume`, continue bit-for-bit from out_dir, which must hold the same spec and configs."""
+    trainer = make_train(env, compile_spec(spec), spec.plan.length, spec.plan.interval,
+                         planner, config, controller, controller_weights)
+    state = trainer.init()
+    seconds = 0.0
+    if resume:
+        _, metadata = load_checkpoint(out_dir, kind=KIND, option="--resume", expect={
+            "env": env.name, "spec": {"sha256": spec.sha256},
+            "network": network_metadata(planner), "training": dataclasses.asdict(config)})
+        state = load_train_state(out_dir, state)
+        if state is None:
+            raise CheckpointError(f"checkpoint {out_dir} has no training state to resume")
+        seconds = float(metadata.get("training_time_s", 0.0))
+
+    def save(state: PlannerTrainState, seconds: float) -> None:
+        save_checkpoint(out_dir, state.weights, {
+            "kind": KIND, "env": env.name, "spec": spec_metadata(spec),
+            "network": network_metadata(planner), "training": dataclasses.asdict(config),
+            "controller": controller_record, "iterations_done": int(state.iteration),
+            "training_time_s": round(seconds, 1), "command": command}, train_state=state)
+
+    return run_resumable(trainer.iterate, state, total=config.steps,
+                         iteration_of=lambda s: int(s.iteration), save=save,
+                         seconds_before=seconds, checkpoint_every=checkpoint_every,
+                         on_progress=on_progress, should_stop=should_stop)

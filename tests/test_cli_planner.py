@@ -1,0 +1,124 @@
+"""mastl train and mastl plan through CliRunner, on a tiny spec, controller and planner."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from mastl_cli.cli.app import app
+from mastl_cli.control import get_controller
+from mastl_cli.dsl import parse_spec
+from mastl_cli.envs import get_env
+from mastl_cli.io.checkpoint import load_checkpoint
+from mastl_cli.nn.gnn import GnnConfig
+from mastl_cli.planning.planner import PlannerConfig
+from mastl_cli.planning.train_planner import PlannerTrainConfig, run_planner_training
+
+from tests.test_planning import TINY_SPEC
+
+runner = CliRunner()
+
+
+def invoke(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    root = tmp_path_factory.mktemp("planner")
+    spec = root / "tiny.stl"
+    spec.write_text(TINY_SPEC)
+    controller = root / "controller"
+    result = invoke("train-controller", "--env", "si", "--steps", "1", "--width", "8",
+                    "--n", "3", "--obstacles", "0", "--out", controller)
+    assert result.exit_code == 0, result.output
+    planner = root / "gnn-ode"
+    result = invoke("train", spec, "--env", "si", "--steps", "3", "--width", "8", "--n", "3",
+                    "--controller-checkpoint", controller, "--out", planner)
+    assert result.exit_code == 0, result.output
+    assert "finished at step 3/3" in result.stdout
+    return spec, controller, planner
+
+
+def test_train_writes_a_checkpoint_bound_to_the_spec(trained):
+    spec, _, planner = trained
+    metadata = json.loads((planner / "metadata.json").read_text())
+    assert metadata["kind"] == "planner" and metadata["env"] == "si"
+    assert metadata["spec"]["sha256"] == parse_spec(spec.read_text()).sha256
+    assert metadata["network"]["kind"] == "gnn-ode" and metadata["iterations_done"] == 3
+    assert metadata["command"].startswith("mastl train")
+
+
+def test_plan_json_is_deterministic_and_fits_any_n(trained, tmp_path):
+    spec, _, planner = trained
+    texts = []
+    for _ in range(2):
+        result = invoke("plan", spec, "--env", "si", "--n", "5", "--seed", "7", "--checkpoint",
+                        planner, "--repeats", "2")
+        assert result.exit_code == 0, result.output
+        texts.append(json.loads(result.stdout))
+    assert texts[0]["waypoints"] == texts[1]["waypoints"]
+    assert np.asarray(texts[0]["waypoints"]).shape == (5, 5, 2)
+    assert texts[0]["planner"] == "gnn-ode" and texts[0]["planning_time_s"] > 0
+    other_seed = invoke("plan", spec, "--env", "si", "--n", "5", "--seed", "8", "--checkpoint",
+                        planner, "--repeats", "1")
+    assert json.loads(other_seed.stdout)["waypoints"] != texts[0]["waypoints"]
+    out = tmp_path / "plan.json"
+    result = invoke("plan", spec, "--env", "si", "--n", "12", "--checkpoint", planner, "-o", out,
+                    "--repeats", "1")
+    assert result.exit_code == 0 and result.stdout == ""
+    assert np.asarray(json.loads(out.read_text())["waypoints"]).shape == (12, 5, 2)
+
+
+def test_simulate_reports_metrics_of_a_learned_plan(trained, tmp_path):
+    spec, controller, planner = trained
+    out = tmp_path / "plan.json"
+    assert invoke("plan", spec, "--env", "si", "--n", "3", "--checkpoint", planner, "-o", out,
+                  "--repeats", "1").exit_code == 0
+    result = invoke("simulate", out, "--controller-checkpoint", controller, "--json")
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.stdout)
+    assert data["pairs"] == 3 and 0 <= data["success_rate"] <= data["safety_rate"] <= 1
+
+
+def test_a_checkpoint_for_another_spec_or_env_is_refused(trained, tmp_path):
+    spec, _, planner = trained
+    edited = tmp_path / "tiny.stl"
+    edited.write_text(spec.read_text().replace("eventually[2, T]", "eventually[1, T]"))
+    result = invoke("plan", edited, "--env", "si", "--n", "3", "--checkpoint", planner)
+    assert result.exit_code == 2
+    assert "was trained for spec" in result.stderr and "not for" in result.stderr
+    assert "Traceback" not in result.output
+    result = invoke("plan", spec, "--env", "di", "--n", "3", "--checkpoint", planner)
+    assert result.exit_code == 2 and "trained for env 'si', not 'di'" in result.stderr
+    result = invoke("plan", spec, "--env", "si", "--n", "3", "--checkpoint", planner,
+                    "--planner", "ode")
+    assert result.exit_code == 2 and "is a gnn-ode planner, not ode" in result.stderr
+    result = invoke("plan", spec, "--env", "si", "--n", "3")  # nothing shipped for 'tiny'
+    assert result.exit_code == 2 and "no gnn-ode planner is shipped for spec 'tiny'" in \
+        result.stderr
+
+
+def test_resume_continues_bit_for_bit(tmp_path):
+    env = get_env("si")
+    spec = parse_spec(TINY_SPEC, "tiny.stl")
+    controller, weights = get_controller("nominal", env)
+    planner = PlannerConfig(gnn=GnnConfig(width=8, layers=2))
+    config = PlannerTrainConfig(n_agents=3, batch_size=2, steps=4)
+    record = {"directory": "nominal"}
+    straight = run_planner_training(env, spec, planner, config, controller, weights, record,
+                                    tmp_path / "straight")
+    calls = iter(range(100))
+    run_planner_training(env, spec, planner, config, controller, weights, record,
+                         tmp_path / "split", should_stop=lambda: next(calls) >= 2)
+    assert load_checkpoint(tmp_path / "split", kind="planner")[1]["iterations_done"] == 2
+    resumed = run_planner_training(env, spec, planner, config, controller, weights, record,
+                                   tmp_path / "split", resume=True)
+    for a, b in zip(jax.tree.leaves(straight.weights), jax.tree.leaves(resumed.weights)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    other = PlannerTrainConfig(n_agents=3, batch_size=2, steps=5)
+    with pytest.raises(Exception, match="training"):
+        run_planner_training(env, spec, planner, other, controller, weights, record,
+                             tmp_path / "split", resume=True)

@@ -1,0 +1,163 @@
+"""The learned planners: shapes for any N, finite gradients, training lowers the loss."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mastl_cli.control import get_controller
+from mastl_cli.dsl import parse_spec
+from mastl_cli.envs import get_env
+from mastl_cli.nn.gnn import GnnConfig
+from mastl_cli.planning.episodes import planning_episode, planning_episodes, planning_params
+from mastl_cli.planning.losses import achievability, planner_loss, separation
+from mastl_cli.planning.planner import PlannerConfig, init_planner, plan_waypoints
+from mastl_cli.planning.train_planner import PlannerTrainConfig, make_train
+from mastl_cli.stl import compile_spec
+
+TINY_SPEC = """
+const T = 4
+plan length = T, interval = 5
+region A = box(center=(0, 0), size=1.0)
+region B = box(center=(2, 2), size=1.0)
+spec = eventually[0, 2] in(A) and eventually[2, T] in(B)
+"""
+TINY = GnnConfig(width=8, layers=2)
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return parse_spec(TINY_SPEC, "tiny.stl")
+
+
+@pytest.mark.parametrize("kind", ["gnn-ode", "ode"])
+@pytest.mark.parametrize("env_name", ["si", "dubins"])
+def test_plan_shapes_for_any_number_of_agents(kind, env_name):
+    env = get_env(env_name)
+    params = planning_params(env)
+    config = PlannerConfig(kind=kind, gnn=TINY)
+    weights = init_planner(jax.random.PRNGKey(0), env, config)
+    for n_agents in (1, 8, 33):
+        state = planning_episode(env, params, n_agents, seed=3)
+        plan = plan_waypoints(weights, state, env, params, config, length=6)
+        assert plan.shape == (n_agents, 7, 2) and bool(jnp.all(jnp.isfinite(plan)))
+    if kind == "ode":  # the ablation starts where the agent is
+        np.testing.assert_array_equal(plan[:, 0], state.agents[:, :2])
+
+
+def test_ode_steps_follow_the_recurrence():
+    env = get_env("si")
+    params = planning_params(env)
+    config = PlannerConfig(kind="ode")
+    weights = init_planner(jax.random.PRNGKey(1), env, config)
+    # make the steps large enough to see: the fresh init keeps them near zero
+    weights = jax.tree.map(lambda x: x * 30.0, weights)
+    state = planning_episode(env, params, 3, seed=0)
+    plan = plan_waypoints(weights, state, env, params, config, length=3)
+    from mastl_cli.nn.mlp import apply_mlp
+    for t in range(3):
+        inputs = jnp.concatenate([plan[:, t], jnp.full((3, 1), t / 3)], axis=-1)
+        expected = plan[:, t] + 10.0 * jnp.tanh(apply_mlp(weights["ode"], inputs,
+                                                          activate_last=False))
+        np.testing.assert_allclose(plan[:, t + 1], expected, rtol=1e-5, atol=1e-5)
+    assert float(jnp.max(jnp.abs(plan[:, 1:] - plan[:, :-1]))) > 0.1
+
+
+def test_gnn_ode_plans_depend_on_the_neighbours():
+    env = get_env("si")
+    params = planning_params(env)
+    config = PlannerConfig(kind="gnn-ode", gnn=TINY)
+    weights = init_planner(jax.random.PRNGKey(2), env, config)
+    weights["head"] = jax.tree.map(lambda x: x * 30.0, weights["head"])
+    state = planning_episode(env, params, 2, seed=0)
+    close = state._replace(agents=jnp.array([[1.0, 1.0], [1.2, 1.0]]))
+    far = state._replace(agents=jnp.array([[1.0, 1.0], [3.5, 3.5]]))
+    alone = plan_waypoints(weights, far, env, params, config, 4)[0]
+    together = plan_waypoints(weights, close, env, params, config, 4)[0]
+    assert float(jnp.max(jnp.abs(alone - together))) > 1e-4
+
+
+def test_separation_counts_close_pairs_once():
+    plan = jnp.array([[[0.0, 0.0]], [[0.3, 0.0]], [[5.0, 5.0]]])  # 3 agents, T = 0
+    # one pair at 0.3 < 0.4: (0.1)^2, averaged over 3 agents and 1 time
+    np.testing.assert_allclose(separation(plan, 0.4), 0.01 / 3, rtol=1e-4)
+    assert float(separation(plan, 0.2)) == 0.0
+
+
+@pytest.mark.parametrize("kind", ["paper", "code"])
+def test_achievability_is_zero_for_a_plan_that_is_already_followed(kind):
+    env = get_env("si")
+    params = planning_params(env)
+    controller, weights = get_controller("nominal", env)
+    state = planning_episode(env, params, 3, seed=1)
+    still = jnp.repeat(state.agents[:, None, :2], 4, axis=1)
+    gaps = achievability(kind, env, params, controller, weights, state, still, interval=5)
+    np.testing.assert_allclose(gaps, 0.0, atol=1e-3)
+    moved = still.at[:, :, 0].add(1.0)  # 1 m away, further than 5 steps can go
+    assert bool(jnp.all(achievability(kind, env, params, controller, weights, state, moved,
+                                      interval=5) > 0.5))
+
+
+@pytest.mark.parametrize("kind", ["paper", "code"])
+def test_loss_gradients_are_finite_and_match_finite_differences(spec, kind):
+    env = get_env("dubins")
+    params = planning_params(env)
+    controller, controller_weights = get_controller("nominal", env)
+    config = PlannerConfig(kind="gnn-ode", gnn=TINY)
+    weights = init_planner(jax.random.PRNGKey(0), env, config)
+    starts = planning_episodes(env, params, 4, [0, 1])
+    compiled = compile_spec(spec)
+
+    def loss(weights):
+        plans = jax.vmap(lambda s: plan_waypoints(weights, s, env, params, config, 4))(starts)
+        return planner_loss(plans, starts, spec=compiled, env=env, params=params,
+                            controller=controller, controller_weights=controller_weights,
+                            interval=5, kind=kind, temperature=3.0, operator="softmax",
+                            lambda_stl=0.5, lambda_ach=10.0, separation_distance=0.4,
+                            lambda_sep=1.0).total
+
+    grads = jax.grad(loss)(weights)
+    leaves = jax.tree.leaves(grads)
+    assert all(bool(jnp.all(jnp.isfinite(g))) for g in leaves)
+    assert sum(float(jnp.sum(jnp.abs(g))) for g in leaves) > 0
+    # directional derivative along a random direction, in float64
+    with jax.enable_x64(True):
+        weights64 = jax.tree.map(lambda x: x.astype(jnp.float64), weights)
+        direction = jax.tree.map(lambda x: jax.random.normal(jax.random.PRNGKey(5), x.shape,
+                                                             jnp.float64), weights64)
+        starts64 = jax.tree.map(lambda x: x.astype(jnp.float64) if x.dtype == jnp.float32
+                                else x, starts)
+
+        def loss64(weights):
+            plans = jax.vmap(lambda s: plan_waypoints(weights, s, env, params, config, 4))(
+                starts64)
+            return planner_loss(plans, starts64, spec=compiled, env=env, params=params,
+                                controller=controller, controller_weights=controller_weights,
+                                interval=5, kind=kind, temperature=3.0, operator="softmax",
+                                lambda_stl=0.5, lambda_ach=10.0).total
+
+        grads64 = jax.grad(loss64)(weights64)
+        analytic = sum(float(jnp.vdot(g, d)) for g, d in zip(jax.tree.leaves(grads64),
+                                                             jax.tree.leaves(direction)))
+        h = 1e-6
+        shift = lambda s: jax.tree.map(lambda w, d: w + s * d, weights64, direction)
+        numeric = (float(loss64(shift(h))) - float(loss64(shift(-h)))) / (2 * h)
+    np.testing.assert_allclose(analytic, numeric, rtol=1e-4, atol=1e-6)
+
+
+def test_a_few_training_steps_lower_the_loss(spec):
+    env = get_env("si")
+    controller, controller_weights = get_controller("nominal", env)
+    config = PlannerTrainConfig(n_agents=3, batch_size=4, steps=30, learning_rate=1e-2,
+                                final_learning_rate=1e-2, lambda_sep=1.0)
+    trainer = make_train(env, compile_spec(spec), 4, 5, PlannerConfig(kind="gnn-ode", gnn=TINY),
+                         config, controller, controller_weights)
+    state = trainer.init()
+    losses = []
+    for _ in range(30):
+        state, metrics = trainer.iterate(state)
+        losses.append(float(metrics["loss"]))
+    assert np.mean(losses[-5:]) < np.mean(losses[:5]) - 0.1
+    assert float(metrics["robustness_exact"]) > -1.0
