@@ -26,7 +26,7 @@ import numpy as np
 import scipy
 
 from mastl_cli.dsl import load_spec
-from mastl_cli.planning import MilpConfig, encode_spec, plan_milp_shared, solve_agent
+from mastl_cli.planning.milp import MilpConfig, encode_spec, plan_milp_shared, solve_agent
 
 SPECS = Path(__file__).resolve().parent.parent / "specs"
 AGENTS = (8, 16, 32)

@@ -12,7 +12,7 @@ import pytest
 
 from mastl_cli.dsl import load_spec, parse_spec
 from mastl_cli.dsl import spec as s
-from mastl_cli.planning import (MilpConfig, MilpError, MilpUnsupported, encode_spec, plan_milp,
+from mastl_cli.planning.milp import (MilpConfig, MilpError, MilpUnsupported, encode_spec, plan_milp,
                                 plan_milp_shared, solve_agent)
 from mastl_cli.stl import compile_spec
 

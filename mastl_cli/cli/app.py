@@ -9,6 +9,7 @@ from typer.core import TyperGroup
 
 from mastl_cli import __version__
 from mastl_cli.cli.compile_cmd import compile_command
+from mastl_cli.cli.eval_cmd import eval_command, eval_merge_command
 from mastl_cli.cli.eval_controller_cmd import eval_controller_command
 from mastl_cli.cli.plan_cmd import plan_command
 from mastl_cli.cli.render_cmd import render_command
@@ -63,6 +64,8 @@ def _root(version: bool = typer.Option(False, "--version", callback=_show_versio
 app.command("compile")(compile_command)
 app.command("train")(train_command)
 app.command("plan")(plan_command)
+app.command("eval")(eval_command)
+app.command("eval-merge")(eval_merge_command)
 app.command("simulate")(simulate_command)
 app.command("render")(render_command)
 app.command("train-controller")(train_controller_command)

@@ -10,6 +10,7 @@ import typer
 from mastl_cli.errors import MastlError
 
 LEARNED = ("gnn-ode", "ode")
+MILP = ("milp", "milp-shared")
 
 
 def plan_command(
@@ -32,19 +33,35 @@ def plan_command(
     repeats: int = typer.Option(20, "--repeats", metavar="R",
                                 help="Warm planning runs averaged for planning_time_s "
                                      "(learned planners)."),
+    time_limit: float = typer.Option(10.0, "--time-limit", metavar="SECONDS",
+                                     help="MILP: solver time limit per agent."),
+    threads: int = typer.Option(1, "--threads", metavar="T", help="MILP: solver threads."),
+    region_scale: float = typer.Option(
+        0.3, "--region-scale", metavar="F",
+        help="MILP: plan with every region's size times F (the paper's code: 0.3), so "
+             "waypoints lie well inside the regions."),
 ):
     """Plan waypoints for N agents from the episode's random starts and print the plan JSON
     (or write it with -o).
 
     planning_time_s is the warm mean over --repeats runs (block_until_ready) for the learned
-    planners. The same seed gives bit-identical waypoints.
+    planners, and the sum of the cold per-agent solves for milp (one MILP per agent from its
+    own start, STLPY) and milp-shared (one plan from the first region's centre for all agents,
+    STLPY(S)); agent_status then holds each solve's status. The same seed gives bit-identical
+    waypoints.
     """
     from mastl_cli.cli.outputs import check_writable
 
-    if n_agents < 1 or repeats < 1 or obstacles < 0 or not area > 0:
-        raise MastlError("--n and --repeats must be >= 1, --obstacles >= 0 and --area > 0")
-    if planner not in LEARNED:
-        raise MastlError(f"unknown planner '{planner}'; choose one of {', '.join(LEARNED)}")
+    if n_agents < 1 or repeats < 1 or obstacles < 0 or not area > 0 or threads < 1:
+        raise MastlError("--n, --repeats and --threads must be >= 1, --obstacles >= 0 and "
+                         "--area > 0")
+    if not time_limit > 0 or not 0 < region_scale <= 1:
+        raise MastlError("--time-limit must be > 0 and --region-scale in (0, 1]")
+    if planner not in LEARNED + MILP:
+        raise MastlError(f"unknown planner '{planner}'; choose one of "
+                         f"{', '.join(LEARNED + MILP)}")
+    if checkpoint is not None and planner in MILP:
+        raise MastlError("--checkpoint is for the learned planners, not the MILP")
     if output is not None:
         check_writable(output)
 
@@ -60,8 +77,17 @@ def plan_command(
     env = get_env(env_name)
     params = planning_params(env, obstacles, area)
     episode = planning_episode(env, params, n_agents, seed)
-    waypoints, seconds, status = _learned_plan(spec, env, params, episode, planner,
-                                               checkpoint, repeats)
+    if planner in MILP:
+        from mastl_cli.planning.milp import MilpConfig, plan_milp, plan_milp_shared
+
+        config = MilpConfig(time_limit_s=time_limit, threads=threads,
+                            region_scale=region_scale, area_size=area)
+        solved = (plan_milp_shared(spec, n_agents, config) if planner == "milp-shared" else
+                  plan_milp(spec, np.asarray(episode.agents[:, :2], np.float64), config))
+        waypoints, seconds, status = solved.waypoints, solved.planning_time_s, solved.status
+    else:
+        waypoints, seconds, status = _learned_plan(spec, env, params, episode, planner,
+                                                   checkpoint, repeats)
     plan = Plan(spec_path=str(spec_path), spec_text=spec.source, env=env.name, seed=seed,
                 interval=spec.plan.interval, planner=planner, area_size=area,
                 obstacle_centers=np.asarray(episode.obstacles.centers, np.float64),

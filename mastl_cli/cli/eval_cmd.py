@@ -1,0 +1,219 @@
+"""`mastl eval`: the paper's planner comparison on this machine, and `mastl eval-merge`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+from mastl_cli.errors import MastlError
+
+SPECS_DIR = Path(__file__).resolve().parents[2] / "specs"
+PAPER_SPECS = ("seq", "cover", "loop", "branch", "signal")
+PAPER_PLANNERS = ("gnn-ode", "ode", "milp", "milp-shared")
+METRICS = (("success_rate", "success (%)"), ("finish_rate", "finish (%)"),
+           ("safety_rate", "safety (%)"), ("ttr", "ttr (steps)"),
+           ("planning_time_s", "planning time (s)"))
+
+
+def eval_command(
+    env_name: str = typer.Option("dubins", "--env", metavar="ENV", help="si, di or dubins."),
+    spec_paths: Optional[List[Path]] = typer.Option(
+        None, "--spec", metavar="SPEC", help="Spec files (repeat; default the paper's five: "
+                                             "seq, cover, loop, branch, signal)."),
+    n_values: Optional[List[int]] = typer.Option(
+        None, "--n", metavar="N", help="Team sizes (repeat; default 8, 16, 32)."),
+    planners: Optional[List[str]] = typer.Option(
+        None, "--planner", metavar="KIND",
+        help="Planners (repeat; default gnn-ode, ode, milp, milp-shared)."),
+    seeds: int = typer.Option(30, "--seeds", metavar="S", help="Episodes per cell: seeds "
+                                                               "0..S-1, the same for every "
+                                                               "planner."),
+    obstacles: int = typer.Option(0, "--obstacles", metavar="M", help="Obstacles."),
+    out: Path = typer.Option(Path("results"), "--out", metavar="DIR",
+                             help="Folder for episodes.csv, summary.csv and the charts."),
+    resume: bool = typer.Option(False, "--resume",
+                                help="Keep the rows already in DIR/episodes.csv and run the "
+                                     "rest."),
+    shard: Optional[str] = typer.Option(
+        None, "--shard", metavar="I/K",
+        help="Run only part I of K (1-based) of the episodes; join parts with eval-merge."),
+    time_limit: float = typer.Option(10.0, "--time-limit", metavar="SECONDS",
+                                     help="MILP time limit per agent."),
+    threads: int = typer.Option(1, "--threads", metavar="T", help="MILP solver threads."),
+    controller_checkpoint: Optional[Path] = typer.Option(
+        None, "--controller-checkpoint", metavar="DIR",
+        help="GCBF+ controller (default: the one shipped for ENV)."),
+    planner_root: Optional[Path] = typer.Option(
+        None, "--planner-root", metavar="DIR",
+        help="Learned planners from DIR/SPEC/ENV/PLANNER (default: the shipped "
+             "checkpoints/planner)."),
+    plots: bool = typer.Option(True, "--plots/--no-plots", help="Draw the bar charts."),
+):
+    """Run every combination of spec, N and planner over the same seeds with the GCBF+
+    controller, write DIR/episodes.csv (a row per episode and planner) and DIR/summary.csv
+    (mean, median and std per cell), print the comparison beside the paper's published
+    numbers, and draw bar charts with error bars.
+
+    Planning time: learned planners warm (block_until_ready), the MILP as the sum of its
+    cold per-agent solves. Ctrl-C keeps the finished cells; --resume skips the rows already
+    written.
+    """
+    if seeds < 1 or obstacles < 0 or not time_limit > 0 or threads < 1:
+        raise MastlError("--seeds and --threads must be >= 1, --obstacles >= 0 and "
+                         "--time-limit > 0")
+    from mastl_cli.cli.interrupts import stop_on_signals
+    from mastl_cli.cli.progress import progress_bar
+    from mastl_cli.control import resolve_controller
+    from mastl_cli.dsl import load_spec
+    from mastl_cli.envs import get_env
+    from mastl_cli.io.eval_csv import (EpisodeRow, done_keys, parse_shard, read_episodes,
+                                       select_shard, summarize_cells, write_episodes,
+                                       write_summary)
+    from mastl_cli.planning.episodes import planning_params
+    from mastl_cli.planning.evaluate import ALL_PLANNERS, evaluate_cell, spec_name
+
+    env = get_env(env_name)
+    specs = [load_spec(path) for path in
+             (spec_paths or [SPECS_DIR / f"{name}.stl" for name in PAPER_SPECS])]
+    names = [spec_name(spec) for spec in specs]
+    if len(set(names)) != len(names):
+        raise MastlError("two --spec files share a name; rows are keyed by the file's stem")
+    planners = list(dict.fromkeys(planners or PAPER_PLANNERS))
+    for planner in planners:
+        if planner not in ALL_PLANNERS:
+            raise MastlError(f"unknown planner '{planner}'; choose from "
+                             f"{', '.join(ALL_PLANNERS)}")
+    n_values = list(dict.fromkeys(n_values or [8, 16, 32]))
+    if min(n_values) < 1:
+        raise MastlError("--n must be at least 1")
+    part, parts = parse_shard(shard) if shard else (1, 1)
+    episodes_path, summary_path = out / "episodes.csv", out / "summary.csv"
+    if episodes_path.exists() and not resume:
+        raise MastlError(f"{episodes_path} exists; pass --resume to continue it, or choose "
+                         "another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    rows = read_episodes(episodes_path) if resume and episodes_path.exists() else []
+    done = done_keys(rows)
+    jobs = select_shard([(i, n, planner, seed) for i in range(len(specs)) for n in n_values
+                         for planner in planners for seed in range(seeds)], part, parts)
+    jobs = [job for job in jobs
+            if (names[job[0]], env.name, job[1], job[2], job[3]) not in done]
+    cells: dict[tuple, list[int]] = {}
+    for i, n, planner, seed in jobs:
+        cells.setdefault((i, n, planner), []).append(seed)
+
+    from mastl_cli.planning.milp import MilpConfig
+
+    params = planning_params(env, obstacles)
+    milp_config = MilpConfig(time_limit_s=time_limit, threads=threads,
+                             area_size=params.area_size)
+    controller, weights, controller_kind = resolve_controller("gcbf+", env,
+                                                              controller_checkpoint)
+    with stop_on_signals() as stop_requested, progress_bar(
+            f"eval: {len(jobs)} episodes in {len(cells)} cells") as on_progress:
+        finished = 0
+        for (i, n, planner), cell_seeds in cells.items():
+            if stop_requested():
+                break
+            checkpoint = (None if planner_root is None
+                          else planner_root / names[i] / env.name / planner)
+            scores = evaluate_cell(specs[i], env, params, planner, n, cell_seeds, controller,
+                                   weights, checkpoint=checkpoint, milp_config=milp_config)
+            rows += [EpisodeRow(names[i], env.name, n, s.seed, planner, s.planning_time_s,
+                                s.finish_rate, s.safety_rate, s.success_rate, s.ttr,
+                                obstacles, controller_kind) for s in scores]
+            write_episodes(episodes_path, rows)
+            finished += len(cell_seeds)
+            on_progress(finished, len(jobs))
+    summaries = summarize_cells(rows)
+    write_summary(summary_path, summaries)
+    _report(summaries, specs, out, plots)
+    if finished < len(jobs):
+        typer.echo(f"stopped: {finished} of {len(jobs)} episodes done; continue with "
+                   "--resume", err=True)
+
+
+def eval_merge_command(
+    out: Path = typer.Argument(..., metavar="OUT", help="Folder for the merged files."),
+    parts: List[Path] = typer.Argument(..., metavar="DIR...",
+                                       help="Folders of mastl eval runs (e.g. its shards)."),
+    plots: bool = typer.Option(True, "--plots/--no-plots", help="Draw the bar charts."),
+):
+    """Join the episodes.csv of several mastl eval runs (e.g. --shard parts) into
+    OUT/episodes.csv and OUT/summary.csv; the result equals a single run's files."""
+    from mastl_cli.io.eval_csv import merge_episode_files, summarize_cells, write_episodes, \
+        write_summary
+
+    rows = merge_episode_files([part / "episodes.csv" for part in parts])
+    out.mkdir(parents=True, exist_ok=True)
+    write_episodes(out / "episodes.csv", rows)
+    summaries = summarize_cells(rows)
+    write_summary(out / "summary.csv", summaries)
+    _report(summaries, None, out, plots)
+
+
+def _report(summaries, specs, out: Path, plots: bool) -> None:
+    """The comparison table on stdout (ours beside the paper's) and the charts."""
+    from rich.table import Table
+
+    from mastl_cli.cli.render import stdout_console
+    from mastl_cli.io.paper_tables import PAPER_NOT_REPRODUCED, load_paper_results
+
+    from mastl_cli.dsl import load_spec
+    from mastl_cli.planning.evaluate import spec_name
+
+    paper = load_paper_results()
+    if specs is None:  # merged files name their specs by stem: the shipped ones, if so named
+        names = {s.spec for s in summaries}
+        specs = [load_spec(SPECS_DIR / f"{name}.stl") for name in sorted(names)
+                 if (SPECS_DIR / f"{name}.stl").is_file()]
+    # the paper's evaluation horizon is ours, 5 k T: a ttr beyond it cannot be compared
+    horizons = {spec_name(spec): 5 * spec.plan.interval * spec.plan.length for spec in specs}
+    console = stdout_console()
+    planners = list(dict.fromkeys(s.planner for s in summaries))
+    for metric, title in METRICS:
+        table = Table(title=f"{title}: ours / paper (paper's CE column: "
+                            f"{', '.join(PAPER_NOT_REPRODUCED)} not reproduced)")
+        table.add_column("env")
+        table.add_column("spec")
+        table.add_column("N", justify="right")
+        for planner in planners:
+            table.add_column(planner, justify="right")
+        by_cell = {(s.env, s.spec, s.n): {} for s in summaries}
+        for s in summaries:
+            by_cell[(s.env, s.spec, s.n)][s.planner] = s
+        for (env, spec, n), cell in by_cell.items():
+            texts = []
+            for planner in planners:
+                summary = cell.get(planner)
+                ours = None if summary is None else summary.mean(metric)
+                published = paper.get((spec, env, n, planner, metric))
+                texts.append(_pair(metric, ours, published, horizons.get(spec)))
+            table.add_row(env, spec, str(n), *texts)
+        console.print(table)
+    if plots:
+        from mastl_cli.io.eval_plots import plot_summary
+
+        written = plot_summary(summaries, out, paper)
+        typer.echo(f"charts: {', '.join(str(p) for p in written)}", err=True)
+
+
+def _pair(metric: str, ours, published, horizon) -> str:
+    def show(value) -> str:
+        if value is None:
+            return "-"
+        if metric.endswith("_rate"):
+            return f"{100 * value:.1f}"
+        if metric == "ttr":
+            return f"{value:.0f}"
+        return f"{value:.3g}"
+
+    text = show(ours)
+    if published is not None:
+        paper_text = show(published.mean)
+        if metric == "ttr" and horizon is not None and published.mean > horizon:
+            paper_text += " (n/c: > our horizon)"
+        text += f" / {paper_text}"
+    return text

@@ -1,0 +1,139 @@
+"""Evaluation cells: one spec, env, N and planner over a list of seeds, scored per episode.
+
+A cell plans every seed's episode (the same episodes for every planner: they depend on the
+seed only), runs all of them in one vmapped closed loop with the safe controller, and scores
+each episode as `mastl simulate` does. Where JAX sees several devices, the episodes are
+sharded over them (a 1-D mesh over the episode axis; the compiled loop is partitioned by
+GSPMD), so a cell's wall time shrinks with the device count and its numbers do not change.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from mastl_cli.dsl.spec import Spec
+from mastl_cli.envs import Env, EnvState, WorldParams
+from mastl_cli.errors import MastlError
+from mastl_cli.planning.checkpoints import (load_planner, resolve_planner_checkpoint,
+                                            spec_name)
+from mastl_cli.planning.episodes import planning_episodes
+from mastl_cli.planning.planner import PLANNERS as LEARNED_PLANNERS, plan_waypoints
+from mastl_cli.planning.timing import time_warm
+from mastl_cli.sim import FollowConfig, agent_outcomes, simulate, summarize
+from mastl_cli.stl import compile_spec
+
+MILP_PLANNERS = ("milp", "milp-shared")
+ALL_PLANNERS = LEARNED_PLANNERS + MILP_PLANNERS
+
+
+@dataclass(frozen=True)
+class CellPlans:
+    waypoints: np.ndarray  # [S, N, T+1, 2]
+    planning_time_s: tuple[float, ...]  # per episode
+    agent_status: tuple[tuple[str, ...] | None, ...] = field(default=())  # per episode
+
+
+class EpisodeScore(NamedTuple):
+    seed: int
+    planning_time_s: float
+    finish_rate: float
+    safety_rate: float
+    success_rate: float
+    ttr: float | None
+
+
+def plan_cell(spec: Spec, env: Env, params: WorldParams, planner: str, episodes: EnvState,
+              *, checkpoint: Path | None = None, milp_config=None,
+              timing_repeats: int = 10) -> CellPlans:
+    """Plans for a batch of episodes [S, N, ...]. Learned planners: one vmapped call for the
+    waypoints, then each episode's warm planning time (mean of `timing_repeats` runs of that
+    episode alone). MILP: each episode's time is the sum of its cold per-agent solves; the
+    shared plan does not depend on the starts, so it is solved once and every episode is
+    charged that solve."""
+    n_episodes = episodes.agents.shape[0]
+    if planner in LEARNED_PLANNERS:
+        directory = resolve_planner_checkpoint(spec, env, planner, checkpoint)
+        config, weights, _ = load_planner(directory, spec, env)
+        if config.kind != planner:
+            raise MastlError(f"checkpoint {directory} is a {config.kind} planner, not "
+                             f"{planner}")
+        plan_one = jax.jit(lambda w, state: plan_waypoints(w, state, env, params, config,
+                                                           spec.plan.length))
+        waypoints = jax.jit(jax.vmap(plan_one, in_axes=(None, 0)))(weights, episodes)
+        times = tuple(time_warm(plan_one, weights, jax.tree.map(lambda a: a[i], episodes),
+                                repeats=timing_repeats).mean_s for i in range(n_episodes))
+        return CellPlans(np.asarray(waypoints), times, (None,) * n_episodes)
+    if planner not in MILP_PLANNERS:
+        raise MastlError(f"unknown planner '{planner}'; choose one of "
+                         f"{', '.join(ALL_PLANNERS)}")
+    from mastl_cli.planning.milp import MilpConfig, plan_milp, plan_milp_shared
+
+    config = milp_config or MilpConfig(area_size=params.area_size)
+    n_agents = episodes.agents.shape[1]
+    if planner == "milp-shared":
+        shared = plan_milp_shared(spec, n_agents, config)
+        plans = [shared] * n_episodes
+    else:
+        starts = np.asarray(episodes.agents[..., :2], np.float64)
+        plans = [plan_milp(spec, starts[i], config) for i in range(n_episodes)]
+    return CellPlans(np.stack([p.waypoints for p in plans]),
+                     tuple(p.planning_time_s for p in plans), tuple(p.status for p in plans))
+
+
+def _episode_sharding(n_episodes: int) -> NamedSharding | None:
+    devices = jax.devices()
+    if len(devices) < 2 or n_episodes % len(devices):
+        return None
+    return NamedSharding(Mesh(np.asarray(devices), ("episodes",)), PartitionSpec("episodes"))
+
+
+def run_episodes(env: Env, params: WorldParams, spec: Spec, episodes: EnvState,
+                 waypoints: np.ndarray, controller: Callable, controller_weights,
+                 follow: FollowConfig = FollowConfig(),
+                 on_progress: Callable[[int, int], None] | None = None):
+    """Closed loop for a batch of episodes, sharded over the devices when there are several;
+    returns per-(episode, agent) outcomes [S, N]."""
+    n_episodes = episodes.agents.shape[0]
+    padded = n_episodes
+    sharding = None
+    if len(jax.devices()) > 1:
+        padded = -(-n_episodes // len(jax.devices())) * len(jax.devices())
+        sharding = _episode_sharding(padded)
+    pad = lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], padded - n_episodes, axis=0)])
+    batch = jax.tree.map(lambda a: pad(jnp.asarray(a)), (episodes, waypoints))
+    if sharding is not None:
+        batch = jax.device_put(batch, sharding)
+    rollout = simulate(env, params, batch[0], batch[1], spec.plan.interval, controller,
+                       controller_weights, follow, on_progress=on_progress)
+    outcome = agent_outcomes(rollout.final, compile_spec(spec))
+    return jax.tree.map(lambda a: np.asarray(a)[:n_episodes], outcome)
+
+
+def evaluate_cell(spec: Spec, env: Env, params: WorldParams, planner: str, n_agents: int,
+                  seeds: list[int], controller: Callable, controller_weights, *,
+                  checkpoint: Path | None = None, milp_config=None,
+                  follow: FollowConfig = FollowConfig(), timing_repeats: int = 10,
+                  on_progress: Callable[[int, int], None] | None = None
+                  ) -> list[EpisodeScore]:
+    episodes = planning_episodes(env, params, n_agents, seeds)
+    plans = plan_cell(spec, env, params, planner, episodes, checkpoint=checkpoint,
+                      milp_config=milp_config, timing_repeats=timing_repeats)
+    outcome = run_episodes(env, params, spec, episodes, plans.waypoints, controller,
+                           controller_weights, follow, on_progress)
+    scores = []
+    for i, seed in enumerate(seeds):
+        summary = summarize(jax.tree.map(lambda a: a[i], outcome))
+        scores.append(EpisodeScore(seed, plans.planning_time_s[i], summary.finish_rate,
+                                   summary.safety_rate, summary.success_rate, summary.ttr))
+    return scores
+
+
+__all__ = ["ALL_PLANNERS", "CellPlans", "EpisodeScore", "MILP_PLANNERS", "evaluate_cell",
+           "plan_cell", "run_episodes", "spec_name"]
