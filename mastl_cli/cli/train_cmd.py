@@ -24,7 +24,7 @@ def train_command(
     obstacles: int = typer.Option(0, "--obstacles", metavar="M",
                                   help="Obstacles per training episode."),
     steps: Optional[int] = typer.Option(None, "--steps", metavar="STEPS",
-                                        help="Adam steps (default 3000)."),
+                                        help="Adam steps (default 1500)."),
     achievability: str = typer.Option(
         "code", "--achievability", metavar="FORM",
         help="Achievability loss: code (k steps toward the first waypoint, the paper's "
@@ -32,6 +32,18 @@ def train_command(
     separation: float = typer.Option(
         10.0, "--separation-weight", metavar="W",
         help="Weight of the loss that keeps agents' waypoints apart at equal plan times."),
+    separation_distance: float = typer.Option(
+        0.5, "--separation-distance", metavar="D",
+        help="Distance the separation loss keeps between agents' waypoints."),
+    robustness_target: float = typer.Option(
+        0.45, "--robustness-target", metavar="R",
+        help="Plan robustness counts up to R (a hinge); above the goal radius 0.3, so that "
+             "the followed trajectory satisfies the spec too. inf: no cap."),
+    temperature: float = typer.Option(20.0, "--temperature", metavar="TAU",
+                                      help="Hardness of the smooth robustness."),
+    operator: str = typer.Option("logsumexp", "--operator", metavar="OP",
+                                 help="Smooth max/min: logsumexp or softmax (the paper's "
+                                      "code: softmax at 3)."),
     controller_checkpoint: Optional[Path] = typer.Option(
         None, "--controller-checkpoint", metavar="DIR",
         help="GCBF+ controller to plan for (default: the one shipped for ENV)."),
@@ -66,9 +78,10 @@ def train_command(
 
     spec = load_spec(spec_path)
     env = get_env(env_name)
-    if n_agents < 1 or obstacles < 0 or checkpoint_every < 1 or width < 1 or separation < 0:
+    if n_agents < 1 or obstacles < 0 or checkpoint_every < 1 or width < 1 or separation < 0 \
+            or not temperature > 0:
         raise MastlError("--n, --checkpoint-every and --width must be >= 1, --obstacles and "
-                         "--separation-weight >= 0")
+                         "--separation-weight >= 0, --temperature > 0")
     if resume is not None:
         if out is not None and out != resume:
             raise MastlError("--resume continues in its own directory; leave out --out")
@@ -86,7 +99,10 @@ def train_command(
         planner_config = PlannerConfig(kind=planner, gnn=GnnConfig(width=width, layers=2))
         config = PlannerTrainConfig(
             n_agents=n_agents, n_obstacles=obstacles, achievability=achievability,
-            lambda_sep=separation, seed=seed, **({} if steps is None else {"steps": steps}))
+            lambda_sep=separation, separation_distance=separation_distance,
+            robustness_target=None if robustness_target == float("inf") else robustness_target,
+            temperature=temperature, operator=operator, seed=seed,
+            **({} if steps is None else {"steps": steps}))
         if out is None:
             out = shipped_planner_dir(spec, env.name, planner)
             out.mkdir(parents=True, exist_ok=True)

@@ -84,30 +84,19 @@ def separation(waypoints: Array, distance: float) -> Array:
     return _closeness(offsets, distance) / (2 * n_agents * n_times)
 
 
-def parking(waypoints: Array, distance: float) -> Array:
-    """How much agents that have finished block the others, for one episode's plan: a finished
-    agent stops at its last waypoint and stays there, so that point should keep `distance`
-    from every waypoint of every other agent, at any plan time. Sum over (i, j != i, t) of
-    relu(distance - ||g_T^i - g_t^j||)^2, averaged over agents and times."""
-    n_agents, n_times = waypoints.shape[:2]
-    offsets = waypoints[:, None, -1:] - waypoints[None, :, :]
-    return _closeness(offsets, distance) / (n_agents * n_times)
-
-
 class PlanLoss(NamedTuple):
     total: Array
     robustness: Array  # mean smooth robustness
     achievability: Array  # mean D
     separation: Array  # mean crowding
-    parking: Array  # mean blocking by finished agents
 
 
 def planner_loss(waypoints: Array, starts: EnvState, *, spec: CompiledSpec, env: Env,
                  params: WorldParams, controller: Callable, controller_weights,
                  interval: int, kind: str, temperature: float, operator: str,
                  lambda_stl: float, lambda_ach: float, separation_distance: float = 0.0,
-                 lambda_sep: float = 0.0, robustness_target: float | None = None,
-                 lambda_park: float = 0.0) -> PlanLoss:
+                 lambda_sep: float = 0.0, robustness_target: float | None = None
+                 ) -> PlanLoss:
     """Loss of a batch of plans [B, N, T+1, 2] from their episodes' start states [B, ...].
 
     With `robustness_target`, robustness counts only up to it (the STL term is a hinge): a plan
@@ -120,11 +109,8 @@ def planner_loss(waypoints: Array, starts: EnvState, *, spec: CompiledSpec, env:
     frozen = jax.lax.stop_gradient(controller_weights)
     gaps = jax.vmap(lambda start, plan: achievability(
         kind, env, params, controller, frozen, start, plan, interval))(starts, waypoints)
-    zero = jnp.zeros((), waypoints.dtype)
     crowding = jnp.mean(jax.vmap(lambda plan: separation(plan, separation_distance))(
-        waypoints)) if lambda_sep else zero
-    blocking = jnp.mean(jax.vmap(lambda plan: parking(plan, separation_distance))(
-        waypoints)) if lambda_park else zero
+        waypoints)) if lambda_sep else jnp.zeros((), waypoints.dtype)
     rho, d = jnp.mean(robustness), jnp.mean(gaps)
-    total = -lambda_stl * rho + lambda_ach * d + lambda_sep * crowding + lambda_park * blocking
-    return PlanLoss(total, rho, d, crowding, blocking)
+    return PlanLoss(-lambda_stl * rho + lambda_ach * d + lambda_sep * crowding, rho, d,
+                    crowding)

@@ -35,19 +35,18 @@ class PlannerTrainConfig:
     n_obstacles: int = 0
     area_size: float = 4.0
     batch_size: int = 16  # episodes per Adam step
-    steps: int = 3000
+    steps: int = 1500
     learning_rate: float = 1e-3
     final_learning_rate: float = 1e-4
     grad_clip: float = 1.0
     achievability: str = "code"
     lambda_stl: float = 0.5
     lambda_ach: float = 10.0
-    lambda_sep: float = 0.0
-    lambda_park: float = 0.0
-    separation_distance: float = 0.4  # waypoints of two agents at one plan time, at least
-    robustness_target: float | None = None  # robustness counts up to this (a hinge)
-    temperature: float = 3.0  # hardness of the smooth max/min
-    operator: str = "softmax"
+    lambda_sep: float = 10.0
+    separation_distance: float = 0.5  # waypoints of two agents at one plan time, at least
+    robustness_target: float | None = 0.45  # robustness counts up to this (a hinge)
+    temperature: float = 20.0  # hardness of the smooth max/min
+    operator: str = "logsumexp"
     seed: int = 0
 
     def __post_init__(self):
@@ -105,8 +104,7 @@ def make_train(env: Env, spec: CompiledSpec, length: int, interval: int,
                             lambda_stl=config.lambda_stl, lambda_ach=config.lambda_ach,
                             separation_distance=config.separation_distance,
                             lambda_sep=config.lambda_sep,
-                            robustness_target=config.robustness_target,
-                            lambda_park=config.lambda_park)
+                            robustness_target=config.robustness_target)
         return loss.total, (loss, waypoints)
 
     def iterate(state: PlannerTrainState) -> tuple[PlannerTrainState, dict]:
@@ -119,7 +117,7 @@ def make_train(env: Env, spec: CompiledSpec, length: int, interval: int,
         metrics = {"loss": loss.total, "robustness_smooth": loss.robustness,
                    "robustness_exact": jnp.mean(exact),
                    "satisfied": jnp.mean(exact >= 0), "achievability": loss.achievability,
-                   "separation": loss.separation, "parking": loss.parking}
+                   "separation": loss.separation}
         return PlannerTrainState(optax.apply_updates(state.weights, updates), opt_state, key,
                                  state.iteration + 1), metrics
 

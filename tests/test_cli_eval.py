@@ -1,0 +1,113 @@
+"""mastl eval and eval-merge end to end through CliRunner, on a tiny spec and tiny models."""
+
+import subprocess
+import sys
+import textwrap
+
+import pytest
+from typer.testing import CliRunner
+
+from mastl_cli.cli.app import app
+from mastl_cli.io.eval_csv import EPISODE_COLUMNS, read_episodes
+
+from tests.test_planning import TINY_SPEC
+
+runner = CliRunner()
+
+
+def invoke(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    root = tmp_path_factory.mktemp("eval")
+    spec = root / "tiny.stl"
+    spec.write_text(TINY_SPEC)
+    controller = root / "controller"
+    assert invoke("train-controller", "--env", "si", "--steps", "1", "--width", "8", "--n", "2",
+                  "--obstacles", "0", "--out", controller).exit_code == 0
+    planners = root / "planners"
+    for kind in ("gnn-ode", "ode"):
+        result = invoke("train", spec, "--env", "si", "--planner", kind, "--steps", "2",
+                        "--width", "8", "--n", "2", "--controller-checkpoint", controller,
+                        "--out", planners / "tiny" / "si" / kind)
+        assert result.exit_code == 0, result.output
+    common = ["--env", "si", "--spec", spec, "--n", "2", "--seeds", "2", "--planner",
+              "gnn-ode", "--planner", "ode", "--planner", "milp-shared", "--planner-root",
+              planners, "--controller-checkpoint", controller, "--time-limit", "5",
+              "--no-plots"]
+    return root, common
+
+
+def test_a_tiny_sweep_writes_episodes_summary_and_a_table(setup):
+    root, common = setup
+    out = root / "single"
+    result = invoke("eval", *common, "--out", out)
+    assert result.exit_code == 0, result.output
+    rows = read_episodes(out / "episodes.csv")
+    assert (out / "episodes.csv").read_text().splitlines()[0].split(",")[:10] == list(
+        EPISODE_COLUMNS[:10])
+    assert sorted((r.planner, r.seed) for r in rows) == [
+        (p, s) for p in ("gnn-ode", "milp-shared", "ode") for s in (0, 1)]
+    assert all(r.spec == "tiny" and r.n == 2 and r.planning_time_s > 0 for r in rows)
+    summary = (out / "summary.csv").read_text().splitlines()
+    assert len(summary) == 1 + 3
+    assert "success (%)" in result.stdout and "milp-shared" in result.stdout
+    # the same seeds are the same episodes for every planner: the shared MILP plan does not
+    # depend on the starts, the learned ones do
+    by_planner = {}
+    for r in rows:
+        by_planner.setdefault(r.planner, []).append(r)
+    assert len(by_planner) == 3
+
+
+def test_shards_merge_to_the_single_run_and_resume_skips_done_rows(setup):
+    root, common = setup
+    single = (root / "single" / "episodes.csv")
+    if not single.exists():
+        assert invoke("eval", *common, "--out", root / "single").exit_code == 0
+    for part in (1, 2):
+        result = invoke("eval", *common, "--shard", f"{part}/2", "--out", root / f"part{part}")
+        assert result.exit_code == 0, result.output
+    parts = [read_episodes(root / f"part{p}" / "episodes.csv") for p in (1, 2)]
+    assert parts[0] and parts[1]
+    assert not {r.key for r in parts[0]} & {r.key for r in parts[1]}
+    result = invoke("eval-merge", root / "merged", root / "part1", root / "part2", "--no-plots")
+    assert result.exit_code == 0, result.output
+    merged = (root / "merged" / "episodes.csv").read_text()
+    # planning times are measured, so they differ run to run; everything else is equal
+    strip = lambda text: [line.split(",")[:5] + line.split(",")[6:]
+                          for line in text.splitlines()]
+    assert strip(merged) == strip(single.read_text())
+    # resume: part 1's folder goes on with everything, keeping its rows as they are
+    before = (root / "part1" / "episodes.csv").read_text().splitlines()
+    result = invoke("eval", *common, "--out", root / "part1", "--resume")
+    assert result.exit_code == 0, result.output
+    after = (root / "part1" / "episodes.csv").read_text().splitlines()
+    assert set(before) <= set(after) and len(after) == len(strip(single.read_text()))
+    result = invoke("eval", *common, "--out", root / "part1")
+    assert result.exit_code == 2 and "pass --resume" in result.stderr
+
+
+def test_cells_shard_over_two_devices_with_equal_results(setup, tmp_path):
+    root, common = setup
+    script = textwrap.dedent(f"""
+        import os, sys
+        os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+        import jax
+        assert len(jax.devices()) == 2
+        from typer.testing import CliRunner
+        from mastl_cli.cli.app import app
+        args = {[str(a) for a in common]!r} + ["--out", {str(tmp_path / "two")!r}]
+        result = CliRunner().invoke(app, args)
+        assert result.exit_code == 0, result.output
+    """)
+    subprocess.run([sys.executable, "-c", script], check=True)
+    single = root / "single" / "episodes.csv"
+    if not single.exists():
+        assert invoke("eval", *common, "--out", root / "single").exit_code == 0
+    strip = lambda rows: [(r.key, r.finish_rate, r.safety_rate, r.success_rate, r.ttr)
+                          for r in rows]
+    assert strip(read_episodes(tmp_path / "two" / "episodes.csv")) == strip(
+        read_episodes(single))
