@@ -122,3 +122,22 @@ def test_resume_continues_bit_for_bit(tmp_path):
     with pytest.raises(Exception, match="training"):
         run_planner_training(env, spec, planner, other, controller, weights, record,
                              tmp_path / "split", resume=True)
+
+
+def test_milp_plans_carry_each_agents_status(tmp_path):
+    spec = tmp_path / "tiny.stl"
+    spec.write_text(TINY_SPEC)
+    result = invoke("plan", spec, "--env", "dubins", "--n", "2", "--planner", "milp",
+                    "--time-limit", "5")
+    assert result.exit_code == 0, result.output
+    plan = json.loads(result.stdout)
+    assert plan["agent_status"] == ["optimal", "optimal"] and plan["planner"] == "milp"
+    assert np.asarray(plan["waypoints"]).shape == (2, 5, 2)
+    shared = json.loads(invoke("plan", spec, "--env", "dubins", "--n", "3", "--planner",
+                               "milp-shared").stdout)
+    assert shared["waypoints"][0] == shared["waypoints"][2]
+    ball = tmp_path / "ball.stl"
+    ball.write_text(TINY_SPEC.replace("box(center=(0, 0), size=1.0)",
+                                      "ball(center=(0, 0), radius=0.5)"))
+    result = invoke("plan", ball, "--env", "dubins", "--n", "2", "--planner", "milp")
+    assert result.exit_code == 2 and "cannot encode ball regions" in result.stderr

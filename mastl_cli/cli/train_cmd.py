@@ -141,5 +141,8 @@ def _controller_record(checkpoint: Path | None, env_name: str) -> dict:
 
     directory = checkpoint or shipped_controller_dir(env_name)
     recorded = read_metadata(directory)
-    return {"directory": str(directory), "weights_sha256":
+    shown = Path(directory).resolve()
+    if shown.is_relative_to(Path.cwd()):  # a path that means the same on another clone
+        shown = shown.relative_to(Path.cwd())
+    return {"directory": str(shown), "weights_sha256":
             recorded.get("files", {}).get("weights.npz", {}).get("sha256")}

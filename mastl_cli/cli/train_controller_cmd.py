@@ -108,5 +108,8 @@ def command_line(ctx: typer.Context) -> str:
         value = ctx.params.get(param.name)
         if value is None or param.name == "resume":
             continue
-        words += [param.opts[0], str(value)]
+        if param.param_type_name == "argument":
+            words.append(str(value))
+        else:
+            words += [param.opts[0], str(value)]
     return shlex.join(words)
