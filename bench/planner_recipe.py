@@ -3,7 +3,8 @@
     .venv/bin/python bench/planner_recipe.py seq dubins gnn-ode 600 \
         '{"achievability": "code", "lambda_sep": 10.0, "separation_distance": 0.5}'
 
-Trains in memory (no checkpoint) with PlannerTrainConfig defaults updated by the JSON, through
+Trains in memory (no checkpoint) with PlannerTrainConfig defaults updated by the JSON (and
+PlannerConfig's by an optional second JSON, e.g. '{"step_scale": 1.0}'), through
 the shipped GCBF+ controller, then plans 10 held-out seeds (1000..1009) at N = 8, 16, 32 and
 prints the paper's metrics, plus the fraction of plans that satisfy the spec ("plan sat").
 """
@@ -30,12 +31,13 @@ from mastl_cli.stl import compile_spec
 def main() -> None:
     spec_name, env_name, kind, steps = sys.argv[1:5]
     overrides = json.loads(sys.argv[5]) if len(sys.argv) > 5 else {}
+    planner_overrides = json.loads(sys.argv[6]) if len(sys.argv) > 6 else {}
     env = get_env(env_name)
     controller, controller_weights, _ = resolve_controller("gcbf+", env)
     spec = load_spec(f"specs/{spec_name}.stl")
     compiled = compile_spec(spec)
     length, interval = spec.plan.length, spec.plan.interval
-    planner = PlannerConfig(kind=kind)
+    planner = PlannerConfig(kind=kind, **planner_overrides)
     config = PlannerTrainConfig(**{**overrides, "steps": int(steps)})
     trainer = make_train(env, compiled, length, interval, planner, config, controller,
                          controller_weights)
@@ -55,7 +57,8 @@ def main() -> None:
                            controller_weights, FollowConfig())
         summary = summarize(agent_outcomes(rollout.final, compiled))
         plan_sat = float(jnp.mean(compiled.robustness(waypoints) >= 0))
-        print(f"| {spec_name} | {kind} | {json.dumps(overrides)} | {steps} | {seconds:.0f} | "
+        print(f"| {spec_name} | {kind} | {json.dumps(overrides)} {json.dumps(planner_overrides)} | "
+              f"{steps} | {seconds:.0f} | "
               f"{n_agents} | {plan_sat:.2f} | {summary.finish_rate:.3f} | "
               f"{summary.safety_rate:.3f} | {summary.success_rate:.3f} |", flush=True)
 
