@@ -28,6 +28,7 @@ def setup(tmp_path_factory):
     assert invoke("train-controller", "--env", "si", "--steps", "1", "--width", "8", "--n", "2",
                   "--obstacles", "0", "--out", controller).exit_code == 0
     planners = root / "planners"
+    (planners / "tiny" / "si").mkdir(parents=True)
     for kind in ("gnn-ode", "ode"):
         result = invoke("train", spec, "--env", "si", "--planner", kind, "--steps", "2",
                         "--width", "8", "--n", "2", "--controller-checkpoint", controller,
@@ -99,7 +100,7 @@ def test_cells_shard_over_two_devices_with_equal_results(setup, tmp_path):
         assert len(jax.devices()) == 2
         from typer.testing import CliRunner
         from mastl_cli.cli.app import app
-        args = {[str(a) for a in common]!r} + ["--out", {str(tmp_path / "two")!r}]
+        args = ["eval"] + {[str(a) for a in common]!r} + ["--out", {str(tmp_path / "two")!r}]
         result = CliRunner().invoke(app, args)
         assert result.exit_code == 0, result.output
     """)

@@ -59,8 +59,8 @@ def test_ode_steps_follow_the_recurrence():
     from mastl_cli.nn.mlp import apply_mlp
     for t in range(3):
         inputs = jnp.concatenate([plan[:, t], jnp.full((3, 1), t / 3)], axis=-1)
-        expected = plan[:, t] + 10.0 * jnp.tanh(apply_mlp(weights["ode"], inputs,
-                                                          activate_last=False))
+        delta = jnp.tanh(apply_mlp(weights["ode"], inputs, activate_last=False))
+        expected = plan[:, t] + config.step_scale * delta
         np.testing.assert_allclose(plan[:, t + 1], expected, rtol=1e-5, atol=1e-5)
     assert float(jnp.max(jnp.abs(plan[:, 1:] - plan[:, :-1]))) > 0.1
 

@@ -112,7 +112,8 @@ def make_train(env: Env, gcbf: GcbfConfig, config: TrainConfig) -> Trainer:
         key, rollout_key, batch_key, reset_key = jax.random.split(state.key, 4)
         episodes, (visited, unsafe) = rollout(state.weights, state.episodes, rollout_key)
         safe = safe_labels(unsafe, gcbf.label_horizon)
-        flat = lambda x: x.reshape((-1,) + x.shape[2:])
+        # explicit sizes: -1 cannot be inferred for the empty obstacle arrays of --obstacles 0
+        flat = lambda x: x.reshape((x.shape[0] * x.shape[1],) + x.shape[2:])
         pool = jax.tree.map(flat, visited)
         pool_safe, pool_unsafe = flat(safe), flat(unsafe)
         n_pool = pool_safe.shape[0]
