@@ -104,18 +104,9 @@ def plan_command(
 
 
 def _learned_plan(spec, env, params, episode, planner, checkpoint, repeats):
-    import jax
-
-    from mastl_cli.planning.checkpoints import load_planner, resolve_planner_checkpoint
-    from mastl_cli.planning.planner import plan_waypoints
+    from mastl_cli.planning.checkpoints import load_learned_planner
     from mastl_cli.planning.timing import time_warm
 
-    directory = resolve_planner_checkpoint(spec, env, planner, checkpoint)
-    config, weights, _ = load_planner(directory, spec, env)
-    if config.kind != planner:
-        raise MastlError(f"checkpoint {directory} is a {config.kind} planner, not {planner}; "
-                         f"pass --planner {config.kind} or another --checkpoint")
-    plan = jax.jit(lambda weights, state: plan_waypoints(weights, state, env, params, config,
-                                                         spec.plan.length))
+    plan, weights = load_learned_planner(spec, env, params, planner, checkpoint)
     timed = time_warm(plan, weights, episode, repeats=repeats)
     return timed.result, timed.mean_s, None

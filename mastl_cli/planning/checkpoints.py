@@ -15,7 +15,9 @@ from mastl_cli.dsl.spec import Spec
 from mastl_cli.envs import Env
 from mastl_cli.io.checkpoint import CheckpointError, load_checkpoint, read_metadata
 from mastl_cli.nn.gnn import GnnConfig
-from mastl_cli.planning.planner import PlannerConfig, init_planner
+from mastl_cli.envs import WorldParams
+from mastl_cli.errors import MastlError
+from mastl_cli.planning.planner import PlannerConfig, init_planner, plan_waypoints
 
 KIND = "planner"
 SHIPPED = Path(__file__).resolve().parents[2] / "checkpoints" / "planner"
@@ -77,3 +79,17 @@ def resolve_planner_checkpoint(spec: Spec, env: Env, planner: str,
             f"'{env.name}' (looked in {shipped}); train one with mastl train {spec.filename} "
             f"--env {env.name} --planner {planner}, or pass --checkpoint DIR")
     return shipped
+
+
+def load_learned_planner(spec: Spec, env: Env, params: WorldParams, planner: str,
+                         checkpoint: Path | None = None):
+    """(plan, weights) for a learned planner of kind `planner`: plan(weights, state) is the
+    jitted waypoints [N, T+1, 2] of one episode; the checkpoint is the given or shipped one."""
+    directory = resolve_planner_checkpoint(spec, env, planner, checkpoint)
+    config, weights, _ = load_planner(directory, spec, env)
+    if config.kind != planner:
+        raise MastlError(f"checkpoint {directory} is a {config.kind} planner, not {planner}; "
+                         f"pass --planner {config.kind} or another checkpoint")
+    plan = jax.jit(lambda weights, state: plan_waypoints(weights, state, env, params, config,
+                                                         spec.plan.length))
+    return plan, weights

@@ -21,10 +21,9 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from mastl_cli.dsl.spec import Spec
 from mastl_cli.envs import Env, EnvState, WorldParams
 from mastl_cli.errors import MastlError
-from mastl_cli.planning.checkpoints import (load_planner, resolve_planner_checkpoint,
-                                            spec_name)
+from mastl_cli.planning.checkpoints import load_learned_planner, spec_name
 from mastl_cli.planning.episodes import planning_episodes
-from mastl_cli.planning.planner import PLANNERS as LEARNED_PLANNERS, plan_waypoints
+from mastl_cli.planning.planner import PLANNERS as LEARNED_PLANNERS
 from mastl_cli.planning.timing import time_warm
 from mastl_cli.sim import FollowConfig, agent_outcomes, simulate, summarize
 from mastl_cli.stl import compile_spec
@@ -59,13 +58,7 @@ def plan_cell(spec: Spec, env: Env, params: WorldParams, planner: str, episodes:
     charged that solve."""
     n_episodes = episodes.agents.shape[0]
     if planner in LEARNED_PLANNERS:
-        directory = resolve_planner_checkpoint(spec, env, planner, checkpoint)
-        config, weights, _ = load_planner(directory, spec, env)
-        if config.kind != planner:
-            raise MastlError(f"checkpoint {directory} is a {config.kind} planner, not "
-                             f"{planner}")
-        plan_one = jax.jit(lambda w, state: plan_waypoints(w, state, env, params, config,
-                                                           spec.plan.length))
+        plan_one, weights = load_learned_planner(spec, env, params, planner, checkpoint)
         waypoints = jax.jit(jax.vmap(plan_one, in_axes=(None, 0)))(weights, episodes)
         times = tuple(time_warm(plan_one, weights, jax.tree.map(lambda a: a[i], episodes),
                                 repeats=timing_repeats).mean_s for i in range(n_episodes))
