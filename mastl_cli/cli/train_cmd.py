@@ -57,6 +57,10 @@ def train_command(
                                          help="Save every K steps."),
     width: int = typer.Option(64, "--width", metavar="W",
                               help="Width of the GNN layers (gnn-ode)."),
+    step_scale: float = typer.Option(
+        10.0, "--step-scale", metavar="S",
+        help="Largest move between waypoints per axis, s in g_{t+1} = g_t + s tanh(...) "
+             "(the paper: 10)."),
 ):
     """Train a planner that writes every agent a waypoint sequence satisfying SPEC, through
     the frozen GCBF+ controller.
@@ -79,9 +83,9 @@ def train_command(
     spec = load_spec(spec_path)
     env = get_env(env_name)
     if n_agents < 1 or obstacles < 0 or checkpoint_every < 1 or width < 1 or separation < 0 \
-            or not temperature > 0:
+            or not temperature > 0 or not step_scale > 0:
         raise MastlError("--n, --checkpoint-every and --width must be >= 1, --obstacles and "
-                         "--separation-weight >= 0, --temperature > 0")
+                         "--separation-weight >= 0, --temperature and --step-scale > 0")
     if resume is not None:
         if out is not None and out != resume:
             raise MastlError("--resume continues in its own directory; leave out --out")
@@ -89,14 +93,19 @@ def train_command(
         if recorded["kind"] != KIND:
             raise CheckpointError(f"{resume} holds a {recorded['kind']}, not a planner; pass "
                                   "a directory made by mastl train")
-        config = PlannerTrainConfig(**recorded["training"])
+        try:
+            config = PlannerTrainConfig(**recorded["training"])
+        except TypeError:
+            raise CheckpointError(f"{resume} was made by a mastl with other training settings; "
+                                  "train afresh with --out instead of --resume") from None
         if steps is not None and steps != config.steps:
             raise MastlError(f"{resume} was started with --steps {config.steps}; a resumed "
                              "run keeps it (its learning-rate schedule depends on it)")
         planner_config = config_from_metadata(recorded["network"])
         out = resume
     else:
-        planner_config = PlannerConfig(kind=planner, gnn=GnnConfig(width=width, layers=2))
+        planner_config = PlannerConfig(kind=planner, gnn=GnnConfig(width=width, layers=2),
+                                       step_scale=step_scale)
         config = PlannerTrainConfig(
             n_agents=n_agents, n_obstacles=obstacles, achievability=achievability,
             lambda_sep=separation, separation_distance=separation_distance,

@@ -5,11 +5,12 @@ controller sees them) and writes that agent's plan:
   features f_i = GNN(graph_i)                          (attention layers of mastl_cli.nn.gnn)
   g_0      = p_i + s * tanh(head([f_i, p_i]))
   g_{t+1}  = g_t + s * tanh(MLP([g_t, t / T, c_i]))    unrolled with lax.scan, t = 0..T-1
-with s = step_scale. One forward pass plans every agent; nothing depends on N, so weights
-trained with 8 agents plan for any N. The paper uses s = 10 m; we use 1 m (about two
-waypoint intervals at Dubins' top speed): with 10, the waypoints that no deadline of the spec
-pins down drift tens of metres away, pushed by the separation loss, and the followers never
-finish (branch on DubinsCar: 13 % success at N = 8 with s = 10, 88 % with s = 1).
+with s = step_scale (10 m in the paper, the default). One forward pass plans every agent;
+nothing depends on N, so weights trained with 8 agents plan for any N. The best s depends on
+the spec: with 10, waypoints that no deadline of the spec pins down can drift tens of metres
+away, pushed by the separation loss, and the followers never finish (branch on DubinsCar: 13 %
+success at N = 8 with s = 10, 88 % with s = 1); with 1, deadlines that need long early moves
+are harder to meet (seq: 70 % with 10, 44 % with 1). `mastl train --step-scale` chooses.
 
 Two additions to the paper's ODE, both switchable: the normalised time t / T (an autonomous
 2-D field cannot revisit a region in another direction, which loop-shaped specs need) and a
@@ -39,7 +40,7 @@ class PlannerConfig:
     kind: str = "gnn-ode"  # or "ode"
     gnn: GnnConfig = GnnConfig(width=64, layers=2)
     ode_hidden: tuple[int, ...] = (64, 64)
-    step_scale: float = 1.0  # s; the paper's 10 m lets waypoints no deadline pins wander off
+    step_scale: float = 10.0  # s, in metres, as in the paper
     context_dim: int = 16  # width of the GNN context fed to the ODE; 0 = the paper's ODE
     time_input: bool = True
 
