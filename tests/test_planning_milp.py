@@ -378,7 +378,8 @@ def to_stlpy(formula: s.Formula, negated: bool = False):
             return to_stlpy(operand).always(lower, upper)
         case s.Until(lower=0, upper=upper, left=left, right=right) if not negated:
             return to_stlpy(left).until(to_stlpy(right), 0, upper)
-    raise NotImplementedError(f"no stlpy formula for {formula!r}")
+    # the shipped specs use only the constructs above; a new one must extend this translation
+    pytest.fail(f"the stlpy cross-check cannot translate {formula!r}")
 
 
 @pytest.mark.parametrize("path", SPECS, ids=[p.stem for p in SPECS])
