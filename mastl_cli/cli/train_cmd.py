@@ -10,7 +10,7 @@ import typer
 
 from mastl_cli.cli.interrupts import stop_on_signals
 from mastl_cli.cli.render import stdout_console
-from mastl_cli.cli.train_controller_cmd import command_line
+from mastl_cli.cli.resume import command_line, resumed_settings
 from mastl_cli.errors import MastlError
 
 
@@ -73,7 +73,6 @@ def train_command(
     from mastl_cli.control import resolve_controller
     from mastl_cli.dsl import load_spec
     from mastl_cli.envs import get_env
-    from mastl_cli.io.checkpoint import CheckpointError, read_metadata
     from mastl_cli.nn.gnn import GnnConfig
     from mastl_cli.planning.checkpoints import (KIND, config_from_metadata,
                                                 shipped_planner_dir)
@@ -87,20 +86,10 @@ def train_command(
         raise MastlError("--n, --checkpoint-every and --width must be >= 1, --obstacles and "
                          "--separation-weight >= 0, --temperature and --step-scale > 0")
     if resume is not None:
-        if out is not None and out != resume:
-            raise MastlError("--resume continues in its own directory; leave out --out")
-        recorded = read_metadata(resume)
-        if recorded["kind"] != KIND:
-            raise CheckpointError(f"{resume} holds a {recorded['kind']}, not a planner; pass "
-                                  "a directory made by mastl train")
-        try:
-            config = PlannerTrainConfig(**recorded["training"])
-        except TypeError:
-            raise CheckpointError(f"{resume} was made by a mastl with other training settings; "
-                                  "train afresh with --out instead of --resume") from None
-        if steps is not None and steps != config.steps:
-            raise MastlError(f"{resume} was started with --steps {config.steps}; a resumed "
-                             "run keeps it (its learning-rate schedule depends on it)")
+        recorded, config = resumed_settings(resume, out, kind=KIND, noun="planner",
+                                            command="mastl train",
+                                            config_class=PlannerTrainConfig,
+                                            steps_field="steps", steps=steps)
         planner_config = config_from_metadata(recorded["network"])
         out = resume
     else:

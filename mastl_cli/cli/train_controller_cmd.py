@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import shlex
 from pathlib import Path
 from typing import Optional
 
@@ -11,6 +10,7 @@ import typer
 
 from mastl_cli.cli.interrupts import stop_on_signals
 from mastl_cli.cli.render import stdout_console
+from mastl_cli.cli.resume import command_line, resumed_settings
 from mastl_cli.errors import MastlError
 
 
@@ -44,24 +44,16 @@ def train_controller_command(
     from mastl_cli.control.gcbf import default_config
     from mastl_cli.control.train_gcbf import TrainConfig, run_training
     from mastl_cli.envs import get_env
-    from mastl_cli.io.checkpoint import CheckpointError, read_metadata
     from mastl_cli.nn.gnn import GnnConfig
 
     env = get_env(env_name)
     if n_agents < 1 or obstacles < 0 or checkpoint_every < 1 or width < 1:
         raise MastlError("--n, --checkpoint-every and --width must be >= 1 and --obstacles >= 0")
     if resume is not None:
-        # a resumed run keeps every setting it was started with, so it goes on bit-for-bit
-        if out is not None and out != resume:
-            raise MastlError("--resume continues in its own directory; leave out --out")
-        recorded = read_metadata(resume)
-        if recorded["kind"] != KIND:
-            raise CheckpointError(f"{resume} holds a {recorded['kind']}, not a GCBF+ "
-                                  "controller; pass a directory made by mastl train-controller")
-        config = TrainConfig(**recorded["training"])
-        if iterations is not None and iterations != config.iterations:
-            raise MastlError(f"{resume} was started with --steps {config.iterations}; a "
-                             "resumed run keeps it (its learning-rate schedule depends on it)")
+        recorded, config = resumed_settings(resume, out, kind=KIND, noun="GCBF+ controller",
+                                            command="mastl train-controller",
+                                            config_class=TrainConfig,
+                                            steps_field="iterations", steps=iterations)
         gcbf = config_from_metadata(recorded["network"])
         out = resume
     else:
@@ -99,17 +91,3 @@ def train_controller_command(
     status = "finished" if done >= config.iterations else "stopped (continue with --resume)"
     stdout_console().print(f"{status} at iteration {done}/{config.iterations}; "
                            f"checkpoint in {out}")
-
-
-def command_line(ctx: typer.Context) -> str:
-    """The command with every option spelled out, to record how a checkpoint was made."""
-    words = ctx.command_path.split()
-    for param in ctx.command.params:
-        value = ctx.params.get(param.name)
-        if value is None or param.name == "resume":
-            continue
-        if param.param_type_name == "argument":
-            words.append(str(value))
-        else:
-            words += [param.opts[0], str(value)]
-    return shlex.join(words)
