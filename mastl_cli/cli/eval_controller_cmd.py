@@ -33,6 +33,10 @@ def eval_controller_command(
         help="gcbf+ (default where a checkpoint exists), cbf-qp or nominal."),
     checkpoint: Optional[Path] = typer.Option(None, "--controller-checkpoint", metavar="DIR",
                                               help="A GCBF+ checkpoint directory."),
+    detour: bool = typer.Option(
+        True, "--detour/--no-detour",
+        help="Turn gcbf+ and cbf-qp agents whose straight path to the goal is blocked by an "
+             "obstacle along its boundary (see mastl_cli/control/detour.py)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ):
     """Random starts and goals, a fixed number of steps: print safety_rate (never closer than
@@ -49,13 +53,14 @@ def eval_controller_command(
     area = 4.0 * scale if area is None else area
     obstacles = round(8 * scale**2) if obstacles is None else obstacles
     params = dataclasses.replace(env.params, area_size=area, n_obstacles=obstacles)
-    policy, weights, kind = resolve_controller(controller, env, checkpoint)
+    policy, weights, kind = resolve_controller(controller, env, checkpoint, detour)
     with progress_bar(f"{kind}: {seeds} episodes of {n_agents} agents") as on_progress:
         result = goal_reaching(env, params, n_agents, list(range(seeds)), policy, weights,
                                GoalReachingConfig(max_steps=max_steps), on_progress)
     rates = result.rates()
     settings = {"env": env.name, "controller": kind, "n": n_agents, "area": area,
-                "obstacles": obstacles, "seeds": seeds, "max_steps": max_steps}
+                "obstacles": obstacles, "seeds": seeds, "max_steps": max_steps,
+                "detour": detour and kind != "nominal"}
     if as_json:
         print_json({**rates, **settings})
         return

@@ -22,6 +22,10 @@ def simulate_command(
              "exists), cbf-qp or nominal."),
     checkpoint: Optional[Path] = typer.Option(None, "--controller-checkpoint", metavar="DIR",
                                               help="A GCBF+ checkpoint directory."),
+    detour: bool = typer.Option(
+        True, "--detour/--no-detour",
+        help="Turn gcbf+ and cbf-qp agents whose straight path to the goal is blocked by an "
+             "obstacle along its boundary (see mastl_cli/control/detour.py)."),
     mcap: Optional[Path] = typer.Option(None, "--mcap", metavar="RUN.mcap",
                                         help="Write the run as MCAP for Foxglove."),
     csv: Optional[Path] = typer.Option(None, "--csv", metavar="RUN.csv",
@@ -66,7 +70,7 @@ def simulate_command(
     plan = read_plan(plan_path)
     spec = parse_spec(plan.spec_text, plan.spec_path or "<plan spec>")
     episode = plan_episode(plan)
-    policy, weights, controller = resolve_controller(controller, episode.env, checkpoint)
+    policy, weights, controller = resolve_controller(controller, episode.env, checkpoint, detour)
     batch = jax.tree.map(lambda a: a[None], (episode.start, episode.waypoints))
     config = FollowConfig(goal_radius=goal_radius, horizon_factor=horizon_factor)
     with progress_bar(f"simulating {plan.n_agents} agents") as on_progress:

@@ -1,11 +1,14 @@
 """Controllers: hashable callables (weights, state, params) -> actions.
 
 Kinds: nominal (each env's u_ref, blind to others), cbf-qp (hand-designed pairwise CBF-QP),
-gcbf+ (learned; weights from a checkpoint directory).
+gcbf+ (learned; weights from a checkpoint directory). The two safe kinds are wrapped in
+`Detouring` (control.detour) unless asked not to: it turns an agent whose straight path is
+blocked by an obstacle along the obstacle's boundary.
 """
 
 from pathlib import Path
 
+from mastl_cli.control.detour import Detouring
 from mastl_cli.control.nominal import NominalController
 from mastl_cli.envs import Env
 from mastl_cli.errors import MastlError
@@ -13,22 +16,25 @@ from mastl_cli.errors import MastlError
 CONTROLLERS = ("nominal", "cbf-qp", "gcbf+")
 
 
-def get_controller(name: str, env: Env):
+def get_controller(name: str, env: Env, detour: bool = True):
     """The controller called `name` for `env`, and its weights (kinds without a checkpoint)."""
     if name == "nominal":
         return NominalController(env), None
     if name == "cbf-qp":
         from mastl_cli.control.cbf_qp import CbfQpController
 
-        return CbfQpController(env), None
+        controller = CbfQpController(env)
+        return (Detouring(controller) if detour else controller), None
     raise MastlError(f"unknown controller '{name}'; choose one of {', '.join(CONTROLLERS)}")
 
 
-def resolve_controller(kind: str | None, env: Env, checkpoint: Path | None = None):
-    """(controller, weights, kind) for a CLI's --controller and --controller-checkpoint.
+def resolve_controller(kind: str | None, env: Env, checkpoint: Path | None = None,
+                       detour: bool = True):
+    """(controller, weights, kind) for a CLI's --controller, --controller-checkpoint and
+    --detour/--no-detour.
 
     No kind: gcbf+ where a checkpoint is given or a finished one is shipped for the env, else
-    nominal.
+    nominal. The nominal controller is never detoured: it is the baseline blind to everything.
     """
     from mastl_cli.control.checkpoints import load_gcbf, shipped_controller_dir, \
         training_finished
@@ -39,14 +45,14 @@ def resolve_controller(kind: str | None, env: Env, checkpoint: Path | None = Non
     if kind != "gcbf+":
         if checkpoint is not None:
             raise MastlError(f"--controller-checkpoint is for gcbf+, not {kind}")
-        return (*get_controller(kind, env), kind)
+        return (*get_controller(kind, env, detour), kind)
     directory = checkpoint or shipped
     if checkpoint is None and not (shipped / "metadata.json").is_file():
         raise MastlError(f"no GCBF+ controller is shipped for env '{env.name}' (looked in "
                          f"{shipped}); train one with mastl train-controller --env {env.name} "
                          "or pass --controller-checkpoint DIR")
     controller, weights, _ = load_gcbf(directory, env)
-    return controller, weights, kind
+    return (Detouring(controller) if detour else controller), weights, kind
 
 
 __all__ = ["CONTROLLERS", "NominalController", "get_controller", "resolve_controller"]

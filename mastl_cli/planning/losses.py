@@ -109,8 +109,9 @@ def planner_loss(waypoints: Array, starts: EnvState, *, spec: CompiledSpec, env:
     frozen = jax.lax.stop_gradient(controller_weights)
     gaps = jax.vmap(lambda start, plan: achievability(
         kind, env, params, controller, frozen, start, plan, interval))(starts, waypoints)
+    # lambda_sep may be traced (a schedule), so the term is skipped on the distance alone
     crowding = jnp.mean(jax.vmap(lambda plan: separation(plan, separation_distance))(
-        waypoints)) if lambda_sep else jnp.zeros((), waypoints.dtype)
+        waypoints)) if separation_distance > 0 else jnp.zeros((), waypoints.dtype)
     rho, d = jnp.mean(robustness), jnp.mean(gaps)
     return PlanLoss(-lambda_stl * rho + lambda_ach * d + lambda_sep * crowding, rho, d,
                     crowding)

@@ -44,6 +44,9 @@ class PlannerTrainConfig:
     lambda_ach: float = 10.0
     lambda_sep: float = 10.0
     separation_distance: float = 0.5  # waypoints of two agents at one plan time, at least
+    # lambda_sep ramps linearly from 0 to full between these fractions of the steps (both 0:
+    # full from the start); a plan that first learns to satisfy the spec is then spread apart
+    separation_ramp: tuple[float, float] = (0.0, 0.0)
     robustness_target: float | None = 0.45  # robustness counts up to this (a hinge)
     temperature: float = 20.0  # hardness of the smooth max/min
     operator: str = "logsumexp"
@@ -56,6 +59,11 @@ class PlannerTrainConfig:
         if self.operator not in SMOOTH_OPERATORS:
             raise MastlError(f"unknown smooth operator '{self.operator}'; choose one of "
                              f"{', '.join(SMOOTH_OPERATORS)}")
+        object.__setattr__(self, "separation_ramp", tuple(self.separation_ramp))  # from JSON
+        start, end = self.separation_ramp
+        if not 0 <= start <= end <= 1:
+            raise MastlError(f"the separation ramp must satisfy 0 <= start <= end <= 1, got "
+                             f"{start} and {end}")
 
 
 class PlannerTrainState(NamedTuple):
@@ -95,7 +103,13 @@ def make_train(env: Env, spec: CompiledSpec, length: int, interval: int,
         return PlannerTrainState(weights, optimizer.init(weights), key,
                                  jnp.zeros((), jnp.int32))
 
-    def loss_fn(weights, starts):
+    def separation_weight(iteration: Array) -> Array:
+        start, end = config.separation_ramp
+        progress = iteration / config.steps
+        ramp = jnp.clip((progress - start) / max(end - start, 1e-9), 0.0, 1.0)
+        return config.lambda_sep * jnp.where(progress >= end, 1.0, ramp)
+
+    def loss_fn(weights, starts, lambda_sep):
         waypoints = plan(weights, starts)
         loss = planner_loss(waypoints, starts, spec=spec, env=env, params=params,
                             controller=controller, controller_weights=controller_weights,
@@ -103,7 +117,7 @@ def make_train(env: Env, spec: CompiledSpec, length: int, interval: int,
                             temperature=config.temperature, operator=config.operator,
                             lambda_stl=config.lambda_stl, lambda_ach=config.lambda_ach,
                             separation_distance=config.separation_distance,
-                            lambda_sep=config.lambda_sep,
+                            lambda_sep=lambda_sep,
                             robustness_target=config.robustness_target)
         return loss.total, (loss, waypoints)
 
@@ -111,7 +125,7 @@ def make_train(env: Env, spec: CompiledSpec, length: int, interval: int,
         key, episode_key = jax.random.split(state.key)
         starts = reset(jax.random.split(episode_key, config.batch_size))
         (_, (loss, waypoints)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
-            state.weights, starts)
+            state.weights, starts, separation_weight(state.iteration))
         updates, opt_state = optimizer.update(grads, state.opt_state, state.weights)
         exact = spec.robustness(waypoints)
         metrics = {"loss": loss.total, "robustness_smooth": loss.robustness,

@@ -1,0 +1,84 @@
+"""Detours around obstacles: a memoryless goal rewrite in front of a safe controller.
+
+A safety filter (learned or hand-designed) stops an agent whose goal lies straight behind an
+obstacle: its reference pushes into the obstacle and the barrier cancels the push, a local
+minimum none of our controllers escapes (in the GCBF+ goal-reaching test, 16 of the 18 agents
+of 160 that never reached their goal sat still about 0.22 m in front of an obstacle).
+
+The rewrite looks along the straight path to the goal, up to the sensing radius: where it comes
+closer than `clearance` to an obstacle, the agent heads instead for a point one look-ahead away
+in the first direction, turning left in fixed steps, whose path is clear. Always turning the
+same way makes the agent follow the obstacle's boundary until the straight path opens (the
+"bug" rule of motion planning). Only obstacles are considered; agents block each other only
+for a while. Without obstacles in sight the goals pass through unchanged, and the controller
+underneath still decides every action, so its safety is what it was.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import jax.numpy as jnp
+from jax import Array
+
+from mastl_cli.envs import EnvState, WorldParams
+from mastl_cli.envs.geometry import safe_norm
+from mastl_cli.envs.obstacles import signed_distance_to_obstacles
+
+
+@dataclass(frozen=True)
+class DetourConfig:
+    clearance: float = 0.1  # metres between the path's centre line and any obstacle: 2 r
+    turns_deg: tuple[float, ...] = (30.0, 60.0, 90.0, 120.0, 150.0)  # tried in order, leftward
+    samples: int = 8  # points checked along each path
+
+
+def detour_goals(state: EnvState, params: WorldParams,
+                 config: DetourConfig = DetourConfig()) -> Array:
+    """Goals [N, 2]: each agent's own where its straight path is clear (or no turn is), else a
+    sub-goal one look-ahead (the sensing radius, or the goal's distance if nearer) away along
+    the first clear turn."""
+    position = state.agents[:, :2]
+    to_goal = state.goals - position
+    distance = safe_norm(to_goal)
+    reach = jnp.minimum(distance, params.sensing_radius)
+    ahead = to_goal / jnp.maximum(distance, 1e-9)[:, None]
+    angles = jnp.radians(jnp.asarray((0.0, *config.turns_deg), position.dtype))
+    cos, sin = jnp.cos(angles)[None, :], jnp.sin(angles)[None, :]
+    directions = jnp.stack([cos * ahead[:, :1] - sin * ahead[:, 1:],
+                            sin * ahead[:, :1] + cos * ahead[:, 1:]], axis=-1)  # [N, K, 2]
+    fractions = jnp.arange(1, config.samples + 1, dtype=position.dtype) / config.samples
+    points = (position[:, None, None, :] + (reach[:, None, None, None] * fractions[None, None, :,
+              None]) * directions[:, :, None, :])  # [N, K, S, 2]
+    gaps = signed_distance_to_obstacles(points.reshape(-1, 2), state.obstacles)
+    nearest = jnp.min(gaps, axis=-1, initial=jnp.inf).reshape(points.shape[:3])
+    clear = jnp.min(nearest, axis=-1) > config.clearance  # [N, K]
+    first_clear = jnp.argmax(clear, axis=-1)
+    turn = ~clear[:, 0] & jnp.any(clear, axis=-1)
+    chosen = jnp.take_along_axis(directions, first_clear[:, None, None], axis=1)[:, 0]
+    sub_goal = position + reach[:, None] * chosen
+    return jnp.where(turn[:, None], sub_goal, state.goals)
+
+
+@dataclass(frozen=True)
+class Detouring:
+    """A controller that steers `inner` to detour_goals; same interface, same name."""
+
+    inner: Callable
+    config: DetourConfig = DetourConfig()
+
+    @property
+    def name(self) -> str:
+        return self.inner.name
+
+    @property
+    def env(self):
+        return self.inner.env
+
+    def __call__(self, weights, state: EnvState, params: WorldParams) -> Array:
+        goals = detour_goals(state, params, self.config)
+        return self.inner(weights, state._replace(goals=goals), params)
+
+
+__all__ = ["DetourConfig", "Detouring", "detour_goals"]

@@ -1,0 +1,146 @@
+"""The obstacle detour: constructed scenes, a brute-force NumPy reference on random scenes, and
+closed loops where a safe controller stalls in front of a wall without it and arrives with it."""
+
+import dataclasses
+import math
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mastl_cli.control import NominalController, get_controller, resolve_controller
+from mastl_cli.control.cbf_qp import CbfQpController
+from mastl_cli.control.detour import DetourConfig, Detouring, detour_goals
+from mastl_cli.envs import EnvState, Obstacles, get_env, sample_obstacles
+
+PARAMS = get_env("si").params  # sensing radius 0.5
+NO_OBSTACLES = Obstacles(jnp.zeros((0, 2)), jnp.zeros((0, 2)), jnp.zeros((0,)))
+
+
+def state_of(positions, goals, obstacles):
+    return EnvState(jnp.asarray(positions, jnp.float32), jnp.asarray(goals, jnp.float32),
+                    obstacles)
+
+
+def box(center, half_size, angle=0.0):
+    return Obstacles(jnp.array([center], jnp.float32), jnp.array([half_size], jnp.float32),
+                     jnp.array([angle], jnp.float32))
+
+
+def test_blocked_straight_path_turns_left_by_the_first_clear_step():
+    # a 0.2 x 0.8 box 0.3 m ahead: 30 and 60 degrees still graze it, 90 is clear
+    state = state_of([[0.0, 0.0]], [[2.0, 0.0]], box((0.4, 0.0), (0.1, 0.4)))
+    goal = np.asarray(detour_goals(state, PARAMS))[0]
+    np.testing.assert_allclose(goal, [0.0, 0.5], atol=1e-6)
+
+
+def test_clear_path_near_goal_and_no_obstacles_leave_goals_unchanged():
+    goals = [[2.0, 0.0], [1.0, 1.0]]
+    beside = state_of([[0.0, 0.0], [0.0, 1.0]], goals, box((0.4, 0.5), (0.1, 0.1)))
+    np.testing.assert_array_equal(detour_goals(beside, PARAMS), np.asarray(goals, np.float32))
+    empty = state_of([[0.0, 0.0], [0.0, 1.0]], goals, NO_OBSTACLES)
+    np.testing.assert_array_equal(detour_goals(empty, PARAMS), np.asarray(goals, np.float32))
+    # a goal beyond a box but nearer than the box: the checked stretch ends at the goal
+    short = state_of([[0.0, 0.0]], [[0.1, 0.0]], box((0.4, 0.0), (0.1, 0.4)))
+    np.testing.assert_allclose(detour_goals(short, PARAMS), [[0.1, 0.0]])
+
+
+def test_enclosed_agent_keeps_its_goal():
+    walls = Obstacles(jnp.array([[0.25, 0.0], [-0.25, 0.0], [0.0, 0.25], [0.0, -0.25]]),
+                      jnp.array([[0.02, 0.3], [0.02, 0.3], [0.3, 0.02], [0.3, 0.02]]),
+                      jnp.zeros(4))
+    state = state_of([[0.0, 0.0]], [[2.0, 0.3]], walls)
+    np.testing.assert_array_equal(detour_goals(state, PARAMS), state.goals)
+
+
+def reference_detour(position, goal, obstacles, config, sensing_radius):
+    """Plain loops: rotate, sample, test every obstacle by the rectangle distance formula."""
+    def gap(point):
+        best = math.inf
+        for c, h, a in zip(obstacles.centers, obstacles.half_sizes, obstacles.angles):
+            d = point - c
+            local = np.array([math.cos(a) * d[0] + math.sin(a) * d[1],
+                              -math.sin(a) * d[0] + math.cos(a) * d[1]])
+            excess = np.abs(local) - h
+            best = min(best, np.linalg.norm(np.maximum(excess, 0)) + min(excess.max(), 0))
+        return best
+
+    to_goal = goal - position
+    distance = np.linalg.norm(to_goal)
+    reach = min(distance, sensing_radius)
+    base = math.atan2(to_goal[1], to_goal[0])
+    clear = []
+    for turn in (0.0, *config.turns_deg):
+        angle = base + math.radians(turn)
+        direction = np.array([math.cos(angle), math.sin(angle)])
+        points = [position + reach * (j + 1) / config.samples * direction
+                  for j in range(config.samples)]
+        clear.append((min(gap(p) for p in points) > config.clearance, direction))
+    if clear[0][0] or not any(ok for ok, _ in clear):
+        return goal
+    direction = next(d for ok, d in clear if ok)
+    return position + reach * direction
+
+
+def test_matches_a_brute_force_reference_on_random_scenes():
+    config = DetourConfig()
+    turned = 0
+    for seed in range(20):
+        key = jax.random.PRNGKey(seed)
+        obstacles = sample_obstacles(key, 12, 3.0, (0.1, 0.6))
+        points = np.asarray(jax.random.uniform(jax.random.fold_in(key, 1), (16, 2),
+                                               minval=0.0, maxval=3.0))
+        goals = np.asarray(jax.random.uniform(jax.random.fold_in(key, 2), (16, 2),
+                                              minval=0.0, maxval=3.0))
+        got = np.asarray(detour_goals(state_of(points, goals, obstacles), PARAMS, config))
+        numpy_obstacles = Obstacles(*(np.asarray(x, np.float64) for x in obstacles))
+        for i in range(16):
+            expected = reference_detour(points[i].astype(np.float64), goals[i].astype(np.float64),
+                                        numpy_obstacles, config, PARAMS.sensing_radius)
+            np.testing.assert_allclose(got[i], expected, atol=1e-4)
+            turned += not np.allclose(expected, goals[i])
+    assert turned > 10  # the scenes exercise the turns, not only the pass-through
+
+
+@partial(jax.jit, static_argnames=("controller", "params", "steps"))
+def final_position(controller, state, params, steps):
+    def step(current, _):
+        return controller.env.step(current, controller(None, current, params), params), None
+
+    return jax.lax.scan(step, state, None, length=steps)[0].agents[:, :2]
+
+
+@pytest.mark.parametrize("env_name", ["si", "di", "dubins"])
+def test_cbf_qp_stalls_before_a_wall_and_detours_around_it(env_name):
+    env = get_env(env_name)
+    wall = box((1.0, 1.0), (0.05, 0.4))
+    start = {"si": [0.4, 1.0], "di": [0.4, 1.0, 0.0, 0.0], "dubins": [0.4, 1.0, 0.0, 0.0]}
+    state = state_of([start[env_name]], [[1.6, 1.0]], wall)
+    plain = CbfQpController(env)
+    steps = 1500
+    stalled = np.asarray(final_position(plain, state, env.params, steps))[0]
+    arrived = np.asarray(final_position(Detouring(plain), state, env.params, steps))[0]
+    assert stalled[0] < 0.95 and np.linalg.norm(stalled - [1.6, 1.0]) > 0.5
+    assert np.linalg.norm(arrived - [1.6, 1.0]) < 0.1
+
+
+def test_resolve_controller_wraps_the_safe_kinds_only():
+    env = get_env("si")
+    detoured, _ = get_controller("cbf-qp", env)
+    assert isinstance(detoured, Detouring) and detoured.name == "cbf-qp"
+    plain, _ = get_controller("cbf-qp", env, detour=False)
+    assert isinstance(plain, CbfQpController)
+    nominal, _, kind = resolve_controller("nominal", env, detour=True)
+    assert isinstance(nominal, NominalController) and kind == "nominal"
+    assert hash(Detouring(plain)) == hash(Detouring(CbfQpController(env)))
+
+
+def test_detour_passes_goals_through_exactly_without_obstacles():
+    env = get_env("dubins")
+    params = dataclasses.replace(env.params, n_obstacles=0)
+    state = env.reset(jax.random.PRNGKey(3), params, 8)
+    controller = CbfQpController(env)
+    np.testing.assert_array_equal(Detouring(controller)(None, state, params),
+                                  controller(None, state, params))
