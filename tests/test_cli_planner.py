@@ -36,7 +36,8 @@ def trained(tmp_path_factory):
     assert result.exit_code == 0, result.output
     planner = root / "gnn-ode"
     result = invoke("train", spec, "--env", "si", "--steps", "3", "--width", "8", "--n", "3",
-                    "--controller-checkpoint", controller, "--out", planner)
+                    "--separation-ramp", "0.5", "0.8", "--controller-checkpoint", controller,
+                    "--out", planner)
     assert result.exit_code == 0, result.output
     assert "finished at step 3/3" in result.stdout
     return spec, controller, planner
@@ -49,6 +50,8 @@ def test_train_writes_a_checkpoint_bound_to_the_spec(trained):
     assert metadata["spec"]["sha256"] == parse_spec(spec.read_text()).sha256
     assert metadata["network"]["kind"] == "gnn-ode" and metadata["iterations_done"] == 3
     assert metadata["command"].startswith("mastl train")
+    assert metadata["training"]["separation_ramp"] == [0.5, 0.8]
+    assert "--separation-ramp 0.5 0.8" in metadata["command"]
 
 
 def test_plan_json_is_deterministic_and_fits_any_n(trained, tmp_path):

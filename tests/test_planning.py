@@ -10,6 +10,7 @@ import pytest
 from mastl_cli.control import get_controller
 from mastl_cli.dsl import parse_spec
 from mastl_cli.envs import get_env
+from mastl_cli.errors import MastlError
 from mastl_cli.nn.gnn import GnnConfig
 from mastl_cli.planning.episodes import planning_episode, planning_episodes, planning_params
 from mastl_cli.planning.losses import achievability, planner_loss, separation
@@ -161,3 +162,33 @@ def test_a_few_training_steps_lower_the_loss(spec):
         losses.append(float(metrics["loss"]))
     assert np.mean(losses[-5:]) < np.mean(losses[:5]) - 0.1
     assert float(metrics["robustness_exact"]) > -1.0
+
+
+def test_separation_ramp_starts_at_zero_weight_and_reaches_the_full_weight(spec):
+    env = get_env("si")
+    controller, controller_weights = get_controller("nominal", env)
+    base = PlannerTrainConfig(n_agents=6, batch_size=2, steps=10, learning_rate=1e-2,
+                              final_learning_rate=1e-2, lambda_sep=50.0,
+                              separation_distance=3.0)
+    planner = PlannerConfig(kind="ode")
+
+    def losses(config, iterations):
+        trainer = make_train(env, compile_spec(spec), 4, 5, planner, config, controller,
+                             controller_weights)
+        state = trainer.init()
+        state = state._replace(iteration=jnp.asarray(iterations, jnp.int32))
+        return trainer.iterate(state)[1]
+
+    ramped = dataclasses.replace(base, separation_ramp=(0.5, 0.8))
+    without = dataclasses.replace(base, lambda_sep=0.0)
+    start = losses(ramped, 0)
+    assert float(start["separation"]) > 0  # crowded, but not yet weighed
+    np.testing.assert_allclose(float(start["loss"]), float(losses(without, 0)["loss"]))
+    middle, full = losses(ramped, 6), losses(base, 6)  # 0.6: a third of the way up the ramp
+    crowding = float(full["separation"])
+    np.testing.assert_allclose(float(middle["loss"]),
+                               float(losses(without, 6)["loss"]) + 50.0 / 3 * crowding,
+                               rtol=1e-5)
+    np.testing.assert_allclose(float(losses(ramped, 8)["loss"]), float(full["loss"]), rtol=1e-6)
+    with pytest.raises(MastlError):
+        PlannerTrainConfig(separation_ramp=(0.8, 0.5))

@@ -45,6 +45,8 @@ def command_line(ctx: typer.Context) -> str:
             continue
         if param.param_type_name == "argument":
             words.append(str(value))
+        elif isinstance(value, tuple):  # an option of several values, e.g. START END
+            words += [param.opts[0], *map(str, value)]
         else:
             words += [param.opts[0], str(value)]
     return shlex.join(words)

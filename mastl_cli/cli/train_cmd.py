@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Optional
+from typing import Optional, Tuple
 
 import typer
 
@@ -35,6 +35,10 @@ def train_command(
     separation_distance: float = typer.Option(
         0.5, "--separation-distance", metavar="D",
         help="Distance the separation loss keeps between agents' waypoints."),
+    separation_ramp: Tuple[float, float] = typer.Option(
+        (0.0, 0.0), "--separation-ramp", metavar="START END",
+        help="Ramp the separation weight from 0 to W between these fractions of the steps "
+             "(0 0: full from the start); the plans first learn the spec, then spread out."),
     robustness_target: float = typer.Option(
         0.45, "--robustness-target", metavar="R",
         help="Plan robustness counts up to R (a hinge); above the goal radius 0.3, so that "
@@ -98,6 +102,7 @@ def train_command(
         config = PlannerTrainConfig(
             n_agents=n_agents, n_obstacles=obstacles, achievability=achievability,
             lambda_sep=separation, separation_distance=separation_distance,
+            separation_ramp=separation_ramp,
             robustness_target=None if robustness_target == float("inf") else robustness_target,
             temperature=temperature, operator=operator, seed=seed,
             **({} if steps is None else {"steps": steps}))
