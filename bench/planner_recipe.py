@@ -6,7 +6,8 @@
 Trains in memory (no checkpoint) with PlannerTrainConfig defaults updated by the JSON (and
 PlannerConfig's by an optional second JSON, e.g. '{"step_scale": 1.0}'), through
 the shipped GCBF+ controller, then plans 10 held-out seeds (1000..1009) at N = 8, 16, 32 and
-prints the paper's metrics, plus the fraction of plans that satisfy the spec ("plan sat").
+prints the paper's metrics, plus the fraction of plans that satisfy the spec ("plan sat") and
+of agents that reached all their waypoints ("reached").
 """
 
 from __future__ import annotations
@@ -57,9 +58,10 @@ def main() -> None:
                            controller_weights, FollowConfig())
         summary = summarize(agent_outcomes(rollout.final, compiled))
         plan_sat = float(jnp.mean(compiled.robustness(waypoints) >= 0))
+        reached = float(jnp.mean(rollout.final.reach_step[..., -1] >= 0))
         print(f"| {spec_name} | {kind} | {json.dumps(overrides)} {json.dumps(planner_overrides)} | "
               f"{steps} | {seconds:.0f} | "
-              f"{n_agents} | {plan_sat:.2f} | {summary.finish_rate:.3f} | "
+              f"{n_agents} | {plan_sat:.2f} | {reached:.2f} | {summary.finish_rate:.3f} | "
               f"{summary.safety_rate:.3f} | {summary.success_rate:.3f} |", flush=True)
 
 

@@ -29,7 +29,10 @@ from mastl_cli.envs.obstacles import signed_distance_to_obstacles
 
 @dataclass(frozen=True)
 class DetourConfig:
-    clearance: float = 0.1  # metres between the path's centre line and any obstacle: 2 r
+    # metres between the path's centre line and any obstacle: the learned controllers stop
+    # about 0.22 m short of an obstacle ahead, so a path closer than that is not open to them
+    # (0.1 / 0.15 / 0.2 / 0.25 / 0.3 tried on held-out seeds; 0.2 best over DI and Dubins)
+    clearance: float = 0.2
     turns_deg: tuple[float, ...] = (30.0, 60.0, 90.0, 120.0, 150.0)  # tried in order, leftward
     samples: int = 8  # points checked along each path
 
