@@ -19,6 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
+import jax
 import jax.numpy as jnp
 from jax import Array
 
@@ -35,6 +36,11 @@ class DetourConfig:
     clearance: float = 0.2
     turns_deg: tuple[float, ...] = (30.0, 60.0, 90.0, 120.0, 150.0)  # tried in order, leftward
     samples: int = 8  # points checked along each path
+    # obstacles checked per agent, the nearest: a path point lies within the sensing radius,
+    # so only obstacles within sensing radius + clearance (0.7 m) of the agent can block it;
+    # more than 8 of them that near would be a dense maze. Checking all M costs O(N M) per
+    # step, 6x the rest of the closed loop at N = 512.
+    nearby_obstacles: int = 8
 
 
 def detour_goals(state: EnvState, params: WorldParams,
@@ -54,7 +60,16 @@ def detour_goals(state: EnvState, params: WorldParams,
     fractions = jnp.arange(1, config.samples + 1, dtype=position.dtype) / config.samples
     points = (position[:, None, None, :] + (reach[:, None, None, None] * fractions[None, None, :,
               None]) * directions[:, :, None, :])  # [N, K, S, 2]
-    gaps = signed_distance_to_obstacles(points.reshape(-1, 2), state.obstacles)
+    flat = points.reshape(points.shape[0], -1, 2)  # [N, K S, 2]
+    obstacles = state.obstacles
+    if obstacles.centers.shape[0] > config.nearby_obstacles:
+        _, nearest_ids = jax.lax.top_k(-signed_distance_to_obstacles(position, obstacles),
+                                       config.nearby_obstacles)  # [N, nearby]
+        gaps = jax.vmap(signed_distance_to_obstacles)(
+            flat, jax.tree.map(lambda leaf: leaf[nearest_ids], obstacles))
+    else:
+        gaps = signed_distance_to_obstacles(flat.reshape(-1, 2), obstacles).reshape(
+            *flat.shape[:2], -1)
     nearest = jnp.min(gaps, axis=-1, initial=jnp.inf).reshape(points.shape[:3])
     clear = jnp.min(nearest, axis=-1) > config.clearance  # [N, K]
     first_clear = jnp.argmax(clear, axis=-1)
