@@ -1,11 +1,21 @@
 #!/bin/sh
-# Trains the planners shipped in checkpoints/planner/ (issue D), two at a time (one per core),
-# each with `mastl train` defaults and a fixed number of steps. Logs go to logs/planner_*.log.
-# Usage: scripts/train_shipped_planners.sh [STEPS]   (re-running resumes unfinished ones)
+# Trains the planners shipped in checkpoints/planner/ (issue D), two at a time (one per core).
+# Each spec's recipe (chosen on held-out seeds, see bench/RESULTS.md) is in recipe() below;
+# gnn-ode and ode get the same one. Logs go to logs/planner_SPEC_ENV_PLANNER.log.
+# Usage: scripts/train_shipped_planners.sh [SPEC...]   (default: all; re-running resumes
+# unfinished ones, so delete a checkpoint directory to retrain it from scratch)
 set -u
-STEPS=${1:-1500}
 MASTL=${MASTL:-.venv/bin/mastl}
 mkdir -p logs
+
+recipe() {  # spec -> the flags beyond mastl train's defaults
+    case $1 in
+        cover|branch) echo "--steps 1500 --step-scale 1.0" ;;
+        # separation fights the spec while the plans still learn to loop: ramp it in late
+        loop|signal) echo "--steps 3000 --separation-ramp 0.5 0.8 --separation-distance 0.3" ;;
+        *) echo "--steps 1500" ;;
+    esac
+}
 
 train() {  # spec env planner
     dir=checkpoints/planner/$1/$2/$3
@@ -13,7 +23,8 @@ train() {  # spec env planner
     if [ -f "$dir/metadata.json" ]; then
         "$MASTL" train "specs/$1.stl" --env "$2" --resume "$dir" >"$log" 2>&1
     else
-        "$MASTL" train "specs/$1.stl" --env "$2" --planner "$3" --steps "$STEPS" >"$log" 2>&1
+        # shellcheck disable=SC2046
+        "$MASTL" train "specs/$1.stl" --env "$2" --planner "$3" $(recipe "$1") >"$log" 2>&1
     fi
     tail -n 1 "$log"
 }
@@ -24,8 +35,22 @@ queue() {
     done
 }
 
-printf '%s\n' "seq dubins gnn-ode" "cover dubins gnn-ode" "loop dubins gnn-ode" \
+wanted() {  # spec: listed on the command line, or no list given
+    [ -z "$SPECS" ] && return 0
+    for s in $SPECS; do [ "$s" = "$1" ] && return 0; done
+    return 1
+}
+
+SPECS="$*"
+jobs_for() {
+    for line in "$@"; do
+        set -- $line
+        if wanted "$1"; then echo "$line"; fi
+    done
+}
+
+jobs_for "seq dubins gnn-ode" "cover dubins gnn-ode" "loop dubins gnn-ode" \
     "branch dubins gnn-ode" "signal dubins gnn-ode" "seq si gnn-ode" "seq di gnn-ode" | queue &
-printf '%s\n' "seq dubins ode" "cover dubins ode" "loop dubins ode" "branch dubins ode" \
+jobs_for "seq dubins ode" "cover dubins ode" "loop dubins ode" "branch dubins ode" \
     "signal dubins ode" "cover si gnn-ode" "cover di gnn-ode" | queue &
 wait
