@@ -3,6 +3,7 @@ closed loops where a safe controller stalls in front of a wall without it and ar
 
 import dataclasses
 import math
+from dataclasses import dataclass
 from functools import partial
 
 import jax
@@ -67,6 +68,7 @@ def reference_detour(position, goal, obstacles, config, sensing_radius):
             best = min(best, np.linalg.norm(np.maximum(excess, 0)) + min(excess.max(), 0))
         return best
 
+    allowed = min(config.clearance, gap(position) - 0.01)
     to_goal = goal - position
     distance = np.linalg.norm(to_goal)
     reach = min(distance, sensing_radius)
@@ -77,7 +79,7 @@ def reference_detour(position, goal, obstacles, config, sensing_radius):
         direction = np.array([math.cos(angle), math.sin(angle)])
         points = [position + reach * (j + 1) / config.samples * direction
                   for j in range(config.samples)]
-        clear.append((min(gap(p) for p in points) > config.clearance, direction))
+        clear.append((min(gap(p) for p in points) > allowed, direction))
     if clear[0][0] or not any(ok for ok, _ in clear):
         return goal
     direction = next(d for ok, d in clear if ok)
@@ -144,3 +146,29 @@ def test_detour_passes_goals_through_exactly_without_obstacles():
     controller = CbfQpController(env)
     np.testing.assert_array_equal(Detouring(controller)(None, state, params),
                                   controller(None, state, params))
+
+
+@dataclass(frozen=True)
+class GoalRecorder:
+    """A controller that records the goals it is asked to reach."""
+
+    env: object
+    seen: list = dataclasses.field(default_factory=list, compare=False, hash=False)
+    name: str = "recorder"
+
+    def __call__(self, weights, state, params):
+        self.seen.append(np.asarray(state.goals))
+        return jnp.zeros((state.agents.shape[0], 2))
+
+
+def test_only_stalled_or_sliding_agents_are_detoured():
+    env = get_env("di")
+    wall = box((0.6, 0.0), (0.1, 0.4))  # 0.5 m ahead of agents at x = 0
+    agents = [[0.0, 0.0, 0.5, 0.0],   # approaching its goal: left alone
+              [0.0, 0.0, 0.0, 0.01],  # stalled: detoured
+              [0.4, 0.0, 0.0, 0.3]]   # 0.1 m from the wall, sliding along it: detoured
+    recorder = GoalRecorder(env)
+    Detouring(recorder)(None, state_of(agents, [[2.0, 0.0]] * 3, wall), env.params)
+    goals = recorder.seen[0]
+    np.testing.assert_allclose(goals[0], [2.0, 0.0])
+    assert goals[1][1] > 0.2 and goals[2][1] > 0.2  # turned left

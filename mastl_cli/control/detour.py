@@ -5,9 +5,10 @@ obstacle: its reference pushes into the obstacle and the barrier cancels the pus
 minimum none of our controllers escapes (in the GCBF+ goal-reaching test, 16 of the 18 agents
 of 160 that never reached their goal sat still about 0.22 m in front of an obstacle).
 
-The rewrite looks along the straight path to the goal, up to the sensing radius: where it comes
-closer than `clearance` to an obstacle, the agent heads instead for a point one look-ahead away
-in the first direction, turning left in fixed steps, whose path is clear. Always turning the
+The rewrite looks along a stalled agent's straight path to the goal, up to the sensing
+radius: where it comes closer than `clearance` to an obstacle, the agent heads instead for a
+point one look-ahead away in the first direction, turning left in fixed steps, whose path is
+clear. Always turning the
 same way makes the agent follow the obstacle's boundary until the straight path opens (the
 "bug" rule of motion planning). Only obstacles are considered; agents block each other only
 for a while. Without obstacles in sight the goals pass through unchanged, and the controller
@@ -28,6 +29,9 @@ from mastl_cli.envs.geometry import safe_norm
 from mastl_cli.envs.obstacles import signed_distance_to_obstacles
 
 
+_SAMPLING_SLACK = 0.01  # metres: a path along a wall samples it at slightly varying distances
+
+
 @dataclass(frozen=True)
 class DetourConfig:
     # metres between the path's centre line and any obstacle: the learned controllers stop
@@ -36,6 +40,13 @@ class DetourConfig:
     clearance: float = 0.2
     turns_deg: tuple[float, ...] = (30.0, 60.0, 90.0, 120.0, 150.0)  # tried in order, leftward
     samples: int = 8  # points checked along each path
+    # detour only agents slower than this (m/s), or nearer an obstacle than `clearance` and
+    # approaching their goal slower than this (sliding along it): a moving agent gets past by
+    # itself, and turning it anyway lengthened DI paths (finish at N = 32: 0.82 without a
+    # detour, 0.73 detouring every agent, 0.75 gated). Gating on speed alone made an agent
+    # sliding along a wall lose its detour and swing back. None: every agent. An env without
+    # a velocity in its state (the single integrator) is always treated as stalled.
+    stall_speed: float | None = 0.05
     # obstacles checked per agent, the nearest: a path point lies within the sensing radius,
     # so only obstacles within sensing radius + clearance (0.7 m) of the agent can block it;
     # more than 8 of them that near would be a dense maze. Checking all M costs O(N M) per
@@ -44,10 +55,11 @@ class DetourConfig:
 
 
 def detour_goals(state: EnvState, params: WorldParams,
-                 config: DetourConfig = DetourConfig()) -> Array:
-    """Goals [N, 2]: each agent's own where its straight path is clear (or no turn is), else a
-    sub-goal one look-ahead (the sensing radius, or the goal's distance if nearer) away along
-    the first clear turn."""
+                 config: DetourConfig = DetourConfig(), velocity: Array | None = None) -> Array:
+    """Goals [N, 2]: each agent's own where its straight path is clear (or no turn is, or it
+    approaches it faster than config.stall_speed by `velocity` [N, 2]), else a sub-goal one
+    look-ahead (the sensing radius, or the goal's distance if nearer) away along the first
+    clear turn."""
     position = state.agents[:, :2]
     to_goal = state.goals - position
     distance = safe_norm(to_goal)
@@ -62,18 +74,29 @@ def detour_goals(state: EnvState, params: WorldParams,
               None]) * directions[:, :, None, :])  # [N, K, S, 2]
     flat = points.reshape(points.shape[0], -1, 2)  # [N, K S, 2]
     obstacles = state.obstacles
+    own_gap = signed_distance_to_obstacles(position, obstacles)  # [N, M]
     if obstacles.centers.shape[0] > config.nearby_obstacles:
-        _, nearest_ids = jax.lax.top_k(-signed_distance_to_obstacles(position, obstacles),
-                                       config.nearby_obstacles)  # [N, nearby]
+        own_gap, nearest_ids = jax.lax.top_k(-own_gap, config.nearby_obstacles)
+        own_gap = -own_gap
         gaps = jax.vmap(signed_distance_to_obstacles)(
             flat, jax.tree.map(lambda leaf: leaf[nearest_ids], obstacles))
     else:
         gaps = signed_distance_to_obstacles(flat.reshape(-1, 2), obstacles).reshape(
             *flat.shape[:2], -1)
     nearest = jnp.min(gaps, axis=-1, initial=jnp.inf).reshape(points.shape[:3])
-    clear = jnp.min(nearest, axis=-1) > config.clearance  # [N, K]
+    # an agent already nearer than `clearance` (pressed against a wall) may keep its distance:
+    # otherwise every path, even the one along the wall, would count as blocked
+    own_nearest = jnp.min(own_gap, axis=-1, initial=jnp.inf)
+    allowed = jnp.minimum(config.clearance, own_nearest - _SAMPLING_SLACK)
+    clear = jnp.min(nearest, axis=-1) > allowed[:, None]  # [N, K]
     first_clear = jnp.argmax(clear, axis=-1)
     turn = ~clear[:, 0] & jnp.any(clear, axis=-1)
+    if config.stall_speed is not None and velocity is not None:
+        stalled = safe_norm(velocity) < config.stall_speed
+        # sliding along an obstacle it is pressed against, without getting nearer its goal
+        sliding = (jnp.sum(velocity * ahead, axis=-1) < config.stall_speed) & (
+            own_nearest < config.clearance)
+        turn = turn & (stalled | sliding)
     chosen = jnp.take_along_axis(directions, first_clear[:, None, None], axis=1)[:, 0]
     sub_goal = position + reach[:, None] * chosen
     return jnp.where(turn[:, None], sub_goal, state.goals)
@@ -95,7 +118,10 @@ class Detouring:
         return self.inner.env
 
     def __call__(self, weights, state: EnvState, params: WorldParams) -> Array:
-        goals = detour_goals(state, params, self.config)
+        # every env's edge features are [x, y] or [x, y, vx, vy] (mastl_cli.envs)
+        embedding = self.inner.env.edge_embedding(state.agents)
+        velocity = embedding[:, 2:4] if embedding.shape[1] >= 4 else None
+        goals = detour_goals(state, params, self.config, velocity)
         return self.inner(weights, state._replace(goals=goals), params)
 
 
