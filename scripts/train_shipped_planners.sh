@@ -12,7 +12,8 @@ recipe() {  # spec -> the flags beyond mastl train's defaults
     case $1 in
         cover|branch) echo "--steps 1500 --step-scale 1.0" ;;
         # separation fights the spec while the plans still learn to loop: ramp it in late
-        loop|signal) echo "--steps 3000 --separation-ramp 0.5 0.8 --separation-distance 0.3" ;;
+        loop) echo "--steps 3000 --separation-ramp 0.5 0.8 --separation-distance 0.3" ;;
+        signal) echo "--steps 3000 --separation-ramp 0.5 0.8 --separation-distance 0.3 --step-scale 1.0" ;;
         *) echo "--steps 1500" ;;
     esac
 }
