@@ -33,16 +33,17 @@ def eval_controller_command(
         help="gcbf+ (default where a checkpoint exists), cbf-qp or nominal."),
     checkpoint: Optional[Path] = typer.Option(None, "--controller-checkpoint", metavar="DIR",
                                               help="A GCBF+ checkpoint directory."),
-    detour: bool = typer.Option(
-        True, "--detour/--no-detour",
-        help="Turn gcbf+ and cbf-qp agents whose straight path to the goal is blocked by an "
-             "obstacle along its boundary (see mastl_cli/control/detour.py)."),
+    detour: Optional[bool] = typer.Option(
+        None, "--detour/--no-detour",
+        help="Turn stalled gcbf+ and cbf-qp agents whose straight path to the goal is blocked "
+             "by an obstacle along its boundary (mastl_cli/control/detour.py; default: on "
+             "for dubins only)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ):
     """Random starts and goals, a fixed number of steps: print safety_rate (never closer than
     2r to an agent or r to an obstacle), finish_rate (within 2r of the goal at the end) and
     success_rate (both), over (episode, agent) pairs."""
-    from mastl_cli.control import resolve_controller
+    from mastl_cli.control import detour_default, resolve_controller
     from mastl_cli.envs import get_env
     from mastl_cli.sim.goal_reaching import GoalReachingConfig, goal_reaching
 
@@ -60,7 +61,8 @@ def eval_controller_command(
     rates = result.rates()
     settings = {"env": env.name, "controller": kind, "n": n_agents, "area": area,
                 "obstacles": obstacles, "seeds": seeds, "max_steps": max_steps,
-                "detour": detour and kind != "nominal"}
+                "detour": kind != "nominal" and (detour_default(env) if detour is None
+                                                 else detour)}
     if as_json:
         print_json({**rates, **settings})
         return

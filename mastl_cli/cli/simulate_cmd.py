@@ -22,10 +22,11 @@ def simulate_command(
              "exists), cbf-qp or nominal."),
     checkpoint: Optional[Path] = typer.Option(None, "--controller-checkpoint", metavar="DIR",
                                               help="A GCBF+ checkpoint directory."),
-    detour: bool = typer.Option(
-        True, "--detour/--no-detour",
-        help="Turn gcbf+ and cbf-qp agents whose straight path to the goal is blocked by an "
-             "obstacle along its boundary (see mastl_cli/control/detour.py)."),
+    detour: Optional[bool] = typer.Option(
+        None, "--detour/--no-detour",
+        help="Turn stalled gcbf+ and cbf-qp agents whose straight path to the goal is blocked "
+             "by an obstacle along its boundary (mastl_cli/control/detour.py; default: on "
+             "for dubins only)."),
     mcap: Optional[Path] = typer.Option(None, "--mcap", metavar="RUN.mcap",
                                         help="Write the run as MCAP for Foxglove."),
     csv: Optional[Path] = typer.Option(None, "--csv", metavar="RUN.csv",
