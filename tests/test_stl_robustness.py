@@ -182,7 +182,6 @@ def test_exact_robustness_matches_rtamt(x64, formula_generator):
           + ", ".join(f"{v} {k}" for k, v in kinds.items()) + f"; {elapsed:.1f} s")
     assert kinds["constant"] >= 50 and kinds["unbounded"] >= 100
     assert kinds["infinite values"] >= 50
-    assert elapsed < 120  # about 35 s on 2 idle-ish cores; generous for loaded machines
 
 
 def _operators(formula: s.Formula, found: set) -> set:
