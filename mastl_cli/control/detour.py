@@ -36,7 +36,8 @@ _SAMPLING_SLACK = 0.01  # metres: a path along a wall samples it at slightly var
 class DetourConfig:
     # metres between the path's centre line and any obstacle: the learned controllers stop
     # about 0.22 m short of an obstacle ahead, so a path closer than that is not open to them
-    # (0.1 / 0.15 / 0.2 / 0.25 / 0.3 tried on held-out seeds; 0.2 best over DI and Dubins)
+    # (picked from 0.1-0.3 m by a screen on seeds 100-139 that, it turned out, wrapped the
+    # detour twice; not re-screened, see bench/RESULTS.md)
     clearance: float = 0.2
     turns_deg: tuple[float, ...] = (30.0, 60.0, 90.0, 120.0, 150.0)  # tried in order, leftward
     samples: int = 8  # points checked along each path
@@ -56,10 +57,10 @@ class DetourConfig:
 
 def detour_goals(state: EnvState, params: WorldParams,
                  config: DetourConfig = DetourConfig(), velocity: Array | None = None) -> Array:
-    """Goals [N, 2]: each agent's own where its straight path is clear (or no turn is, or it
-    approaches it faster than config.stall_speed by `velocity` [N, 2]), else a sub-goal one
-    look-ahead (the sensing radius, or the goal's distance if nearer) away along the first
-    clear turn."""
+    """Goals [N, 2]: each agent's own where its straight path is clear, no turn is, or (by
+    `velocity` [N, 2]) it is neither stalled nor sliding along an obstacle (see stall_speed);
+    else a sub-goal one look-ahead (the sensing radius, or the goal's distance if nearer)
+    away along the first clear turn."""
     position = state.agents[:, :2]
     to_goal = state.goals - position
     distance = safe_norm(to_goal)
