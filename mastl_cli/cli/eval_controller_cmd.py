@@ -43,7 +43,8 @@ def eval_controller_command(
     """Random starts and goals, a fixed number of steps: print safety_rate (never closer than
     2r to an agent or r to an obstacle), finish_rate (within 2r of the goal at the end) and
     success_rate (both), over (episode, agent) pairs."""
-    from mastl_cli.control import detour_default, resolve_controller
+    from mastl_cli.control import resolve_controller
+    from mastl_cli.control.detour import Detouring
     from mastl_cli.envs import get_env
     from mastl_cli.sim.goal_reaching import GoalReachingConfig, goal_reaching
 
@@ -61,8 +62,7 @@ def eval_controller_command(
     rates = result.rates()
     settings = {"env": env.name, "controller": kind, "n": n_agents, "area": area,
                 "obstacles": obstacles, "seeds": seeds, "max_steps": max_steps,
-                "detour": kind != "nominal" and (detour_default(env) if detour is None
-                                                 else detour)}
+                "detour": isinstance(policy, Detouring)}
     if as_json:
         print_json({**rates, **settings})
         return

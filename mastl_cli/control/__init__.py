@@ -23,17 +23,21 @@ def detour_default(env: Env) -> bool:
     return env.name in DETOUR_BY_DEFAULT
 
 
+def _with_detour(controller, env: Env, detour: bool | None):
+    """`controller` wrapped in Detouring if asked, or by the env's default when detour is None."""
+    wanted = detour_default(env) if detour is None else detour
+    return Detouring(controller) if wanted else controller
+
+
 def get_controller(name: str, env: Env, detour: bool | None = None):
     """The controller called `name` for `env`, and its weights (kinds without a checkpoint);
     detour None: the env's default."""
-    detour = detour_default(env) if detour is None else detour
     if name == "nominal":
         return NominalController(env), None
     if name == "cbf-qp":
         from mastl_cli.control.cbf_qp import CbfQpController
 
-        controller = CbfQpController(env)
-        return (Detouring(controller) if detour else controller), None
+        return _with_detour(CbfQpController(env), env, detour), None
     raise MastlError(f"unknown controller '{name}'; choose one of {', '.join(CONTROLLERS)}")
 
 
@@ -46,7 +50,6 @@ def resolve_controller(kind: str | None, env: Env, checkpoint: Path | None = Non
     nominal. detour None: the env's default (detour_default). The nominal controller is never
     detoured: it is the baseline blind to everything.
     """
-    detour = detour_default(env) if detour is None else detour
     from mastl_cli.control.checkpoints import load_gcbf, shipped_controller_dir, \
         training_finished
 
@@ -63,7 +66,7 @@ def resolve_controller(kind: str | None, env: Env, checkpoint: Path | None = Non
                          f"{shipped}); train one with mastl train-controller --env {env.name} "
                          "or pass --controller-checkpoint DIR")
     controller, weights, _ = load_gcbf(directory, env)
-    return (Detouring(controller) if detour else controller), weights, kind
+    return _with_detour(controller, env, detour), weights, kind
 
 
 __all__ = ["CONTROLLERS", "NominalController", "detour_default", "get_controller",
