@@ -36,7 +36,8 @@ def trained(tmp_path_factory):
     assert result.exit_code == 0, result.output
     planner = root / "gnn-ode"
     result = invoke("train", spec, "--env", "si", "--steps", "3", "--width", "8", "--n", "3",
-                    "--separation-ramp", "0.5", "0.8", "--controller-checkpoint", controller,
+                    "--separation-ramp", "0.5", "0.8", "--robustness-trace", "reach",
+                    "--stl-weight", "2", "--controller-checkpoint", controller,
                     "--out", planner)
     assert result.exit_code == 0, result.output
     assert "finished at step 3/3" in result.stdout
@@ -52,6 +53,8 @@ def test_train_writes_a_checkpoint_bound_to_the_spec(trained):
     assert metadata["command"].startswith("mastl train")
     assert metadata["training"]["separation_ramp"] == [0.5, 0.8]
     assert "--separation-ramp 0.5 0.8" in metadata["command"]
+    training = metadata["training"]
+    assert training["robustness_trace"] == "reach" and training["lambda_stl"] == 2.0
 
 
 def test_plan_json_is_deterministic_and_fits_any_n(trained, tmp_path):

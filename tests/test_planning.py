@@ -13,9 +13,11 @@ from mastl_cli.envs import get_env
 from mastl_cli.errors import MastlError
 from mastl_cli.nn.gnn import GnnConfig
 from mastl_cli.planning.episodes import planning_episode, planning_episodes, planning_params
-from mastl_cli.planning.losses import achievability, planner_loss, separation
+from mastl_cli.planning.losses import (achievability, entry_points, parking, planner_loss,
+                                      separation, trace_robustness)
 from mastl_cli.planning.planner import PlannerConfig, init_planner, plan_waypoints
 from mastl_cli.planning.train_planner import PlannerTrainConfig, make_train
+from mastl_cli.sim import FollowConfig, simulate
 from mastl_cli.stl import compile_spec
 
 TINY_SPEC = """
@@ -85,6 +87,73 @@ def test_separation_counts_close_pairs_once():
     # one pair at 0.3 < 0.4: (0.1)^2, averaged over 3 agents and 1 time
     np.testing.assert_allclose(separation(plan, 0.4), 0.01 / 3, rtol=1e-4)
     assert float(separation(plan, 0.2)) == 0.0
+
+
+def _walked_entry_points(start, waypoints, radius, stride=1e-4):
+    """Brute force: walk in tiny strides toward each waypoint until within the radius."""
+    position, entries = np.array(start, float), []
+    for waypoint in waypoints:
+        while np.linalg.norm(position - waypoint) >= radius:
+            heading = waypoint - position
+            position = position + stride * heading / np.linalg.norm(heading)
+        entries.append(position.copy())
+    return np.array(entries)
+
+
+def test_entry_points_match_a_walked_straight_line():
+    rng = np.random.default_rng(4)
+    starts = rng.uniform(-2, 2, (5, 2))
+    waypoints = rng.uniform(-2, 2, (5, 6, 2))
+    waypoints[:, 3] = waypoints[:, 2] + 0.1  # within the radius of the last entry point
+    entries = entry_points(jnp.asarray(starts), jnp.asarray(waypoints), 0.3)
+    for agent in range(5):
+        np.testing.assert_allclose(entries[agent], _walked_entry_points(
+            starts[agent], waypoints[agent], 0.3), atol=1e-3)
+
+
+def test_entry_points_are_where_the_closed_loop_records_late_reaches():
+    # a single integrator under u_ref heads straight for its waypoint; with interval 1 it is
+    # always late, so each reach is recorded where it first comes within r_goal
+    env = get_env("si")
+    params = planning_params(env)
+    controller, weights = get_controller("nominal", env)
+    state = planning_episode(env, params, 1, seed=2)
+    start = state.agents[:, :2]
+    waypoints = start[:, None] + jnp.array([[1.0, 0.0], [1.0, 1.0], [0.0, 1.2], [0.1, 1.3]])
+    rollout = simulate(env, params, jax.tree.map(lambda a: a[None], state), waypoints[None],
+                       1, controller, weights, FollowConfig(horizon_factor=400))
+    assert bool(jnp.all(rollout.final.reach_step >= 0))
+    # within one step of travel (u_ref's speed is at most 1.38 * 0.5 m/s, dt 0.03 s)
+    np.testing.assert_allclose(rollout.final.reach_position[0, 0],
+                               entry_points(start, waypoints, 0.3)[0], atol=0.025)
+
+
+def test_reach_trace_robustness_is_the_smaller_of_plan_and_entries(spec):
+    compiled = compile_spec(spec)
+    rng = np.random.default_rng(0)
+    waypoints = jnp.asarray(rng.uniform(-1, 3, (3, 4, 5, 2)))
+    starts = jnp.asarray(rng.uniform(-1, 3, (3, 4, 2)))
+    plan = trace_robustness(compiled, waypoints, starts, "plan", 0.3, 20.0, "logsumexp")
+    reach = trace_robustness(compiled, waypoints, starts, "reach", 0.3, 20.0, "logsumexp")
+    entries = jax.vmap(lambda s, w: entry_points(s, w, 0.3))(starts, waypoints)
+    np.testing.assert_allclose(reach, jnp.minimum(
+        plan, compiled.robustness(entries, 20.0, "logsumexp")), rtol=1e-6)
+    assert plan.shape == (3, 4) and bool(jnp.any(reach < plan))
+
+
+def test_parking_counts_the_last_waypoint_against_every_waypoint_of_the_others():
+    rng = np.random.default_rng(1)
+    plan = rng.uniform(0, 1.5, (4, 3, 2))
+    expected = 0.0
+    for i in range(4):  # brute force over (i, j != i, t)
+        for j in range(4):
+            for t in range(3):
+                gap = np.linalg.norm(plan[i, -1] - plan[j, t])
+                expected += (i != j) * max(0.6 - gap, 0.0) ** 2
+    np.testing.assert_allclose(parking(jnp.asarray(plan), 0.6), expected / 12, rtol=1e-4)
+    # an agent's own earlier waypoints never count
+    alone = jnp.asarray(rng.uniform(0, 0.1, (1, 5, 2)))
+    assert float(parking(alone, 0.6)) == 0.0
 
 
 @pytest.mark.parametrize("kind", ["paper", "code"])
@@ -192,3 +261,5 @@ def test_separation_ramp_starts_at_zero_weight_and_reaches_the_full_weight(spec)
     np.testing.assert_allclose(float(losses(ramped, 8)["loss"]), float(full["loss"]), rtol=1e-6)
     with pytest.raises(MastlError):
         PlannerTrainConfig(separation_ramp=(0.8, 0.5))
+    with pytest.raises(MastlError, match="robustness trace"):
+        PlannerTrainConfig(robustness_trace="waypoints")

@@ -29,6 +29,9 @@ def train_command(
         "code", "--achievability", metavar="FORM",
         help="Achievability loss: code (k steps toward the first waypoint, the paper's "
              "code), paper (the whole plan followed in closed loop) or none."),
+    stl_weight: float = typer.Option(
+        0.5, "--stl-weight", metavar="W",
+        help="Weight of the STL robustness term (lambda_stl; the paper's code: 0.5)."),
     separation: float = typer.Option(
         10.0, "--separation-weight", metavar="W",
         help="Weight of the loss that keeps agents' waypoints apart at equal plan times."),
@@ -39,10 +42,21 @@ def train_command(
         (0.0, 0.0), "--separation-ramp", metavar="START END",
         help="Ramp the separation weight from 0 to W between these fractions of the steps "
              "(0 0: full from the start); the plans first learn the spec, then spread out."),
+    parking_distance: float = typer.Option(
+        0.0, "--parking-distance", metavar="D",
+        help="Keep each agent's last waypoint, where it parks when finished, D from every "
+             "waypoint of the others (0: off)."),
+    parking_weight: float = typer.Option(10.0, "--parking-weight", metavar="W",
+                                         help="Weight of the parking loss."),
     robustness_target: float = typer.Option(
         0.45, "--robustness-target", metavar="R",
         help="Plan robustness counts up to R (a hinge); above the goal radius 0.3, so that "
              "the followed trajectory satisfies the spec too. inf: no cap."),
+    robustness_trace: str = typer.Option(
+        "plan", "--robustness-trace", metavar="TRACE",
+        help="What the STL term scores: plan (the waypoints, the paper's) or reach (also "
+             "where a follower first comes within the goal radius of each waypoint, the "
+             "positions mastl eval scores the spec on)."),
     temperature: float = typer.Option(20.0, "--temperature", metavar="TAU",
                                       help="Hardness of the smooth robustness."),
     operator: str = typer.Option("logsumexp", "--operator", metavar="OP",
@@ -85,10 +99,12 @@ def train_command(
 
     spec = load_spec(spec_path)
     env = get_env(env_name)
-    if n_agents < 1 or obstacles < 0 or checkpoint_every < 1 or width < 1 or separation < 0 \
-            or not temperature > 0 or not step_scale > 0:
-        raise MastlError("--n, --checkpoint-every and --width must be >= 1, --obstacles and "
-                         "--separation-weight >= 0, --temperature and --step-scale > 0")
+    if n_agents < 1 or checkpoint_every < 1 or width < 1 \
+            or min(obstacles, separation, parking_distance, parking_weight) < 0 \
+            or not min(stl_weight, temperature, step_scale) > 0:
+        raise MastlError("--n, --checkpoint-every and --width must be >= 1, --obstacles, "
+                         "--separation-weight and the --parking options >= 0, and "
+                         "--stl-weight, --temperature and --step-scale > 0")
     if resume is not None:
         recorded, config = resumed_settings(resume, out, kind=KIND, noun="planner",
                                             command="mastl train",
@@ -101,9 +117,12 @@ def train_command(
                                        step_scale=step_scale)
         config = PlannerTrainConfig(
             n_agents=n_agents, n_obstacles=obstacles, achievability=achievability,
+            lambda_stl=stl_weight,
             lambda_sep=separation, separation_distance=separation_distance,
-            separation_ramp=separation_ramp,
+            separation_ramp=separation_ramp, parking_distance=parking_distance,
+            lambda_park=parking_weight,
             robustness_target=None if robustness_target == float("inf") else robustness_target,
+            robustness_trace=robustness_trace,
             temperature=temperature, operator=operator, seed=seed,
             **({} if steps is None else {"steps": steps}))
         if out is None:

@@ -23,12 +23,47 @@ from mastl_cli.envs import Env, EnvState, WorldParams
 from mastl_cli.stl import CompiledSpec
 
 ACHIEVABILITY = ("paper", "code", "none")
+ROBUSTNESS_TRACES = ("plan", "reach")
 
 
 def stl_robustness(spec: CompiledSpec, waypoints: Array, temperature: float,
                    operator: str) -> Array:
     """Smooth robustness of each agent's plan [..., N] (spec time t = waypoint t)."""
     return spec.robustness(waypoints, temperature, operator)
+
+
+def entry_points(start: Array, waypoints: Array, goal_radius: float) -> Array:
+    """Where a straight-line follower first comes within `goal_radius` of each waypoint
+    [N, T+1, 2], heading from `start` [N, 2] to waypoint 0, then from each such point to the
+    next waypoint (a waypoint already within the radius is reached where the agent stands).
+
+    The follower records its position when it reaches a waypoint (mastl_cli.sim.closed_loop),
+    and with the paper's intervals the agents run late, so that position lies on the radius,
+    not at the waypoint: this is the reach trace the spec is finally scored on."""
+
+    def step(previous, waypoint):
+        offset = previous - waypoint
+        gap = jnp.sqrt(jnp.sum(offset**2, axis=-1, keepdims=True) + 1e-12)
+        entry = jnp.where(gap < goal_radius, previous, waypoint + goal_radius * offset / gap)
+        return entry, entry
+
+    _, entries = jax.lax.scan(step, start, jnp.swapaxes(waypoints, 0, 1))
+    return jnp.swapaxes(entries, 0, 1)
+
+
+def trace_robustness(spec: CompiledSpec, waypoints: Array, starts: Array, trace: str,
+                     goal_radius: float, temperature: float, operator: str) -> Array:
+    """Smooth robustness [..., N] that the STL term maximises. "plan": of the waypoints (the
+    paper's). "reach": the smaller of the waypoints' and their entry points'; a reach position
+    between a waypoint and its entry point then satisfies the spec whenever both do (box
+    robustness is concave in the position and these specs are monotone in their predicates)."""
+    robustness = stl_robustness(spec, waypoints, temperature, operator)
+    if trace == "plan":
+        return robustness
+    entries = jax.vmap(entry_points, in_axes=(0, 0, None))(
+        starts.reshape((-1,) + starts.shape[-2:]),
+        waypoints.reshape((-1,) + waypoints.shape[-3:]), goal_radius).reshape(waypoints.shape)
+    return jnp.minimum(robustness, stl_robustness(spec, entries, temperature, operator))
 
 
 def follow_synchronously(env: Env, params: WorldParams, controller: Callable, weights,
@@ -84,26 +119,40 @@ def separation(waypoints: Array, distance: float) -> Array:
     return _closeness(offsets, distance) / (2 * n_agents * n_times)
 
 
+def parking(waypoints: Array, distance: float) -> Array:
+    """How much finished agents block the others, for one episode's plan [N, T+1, 2]: a
+    finished agent stops at its last waypoint and stays there, so that point should keep
+    `distance` from every waypoint of every other agent, at any plan time. Sum over
+    (i, j != i, t) of relu(distance - ||g_T^i - g_t^j||)^2, averaged over agents and times."""
+    n_agents, n_times = waypoints.shape[:2]
+    offsets = waypoints[:, None, -1:] - waypoints[None, :, :]
+    return _closeness(offsets, distance) / (n_agents * n_times)
+
+
 class PlanLoss(NamedTuple):
     total: Array
     robustness: Array  # mean smooth robustness
     achievability: Array  # mean D
     separation: Array  # mean crowding
+    parking: Array  # mean blocking by finished agents
 
 
 def planner_loss(waypoints: Array, starts: EnvState, *, spec: CompiledSpec, env: Env,
                  params: WorldParams, controller: Callable, controller_weights,
                  interval: int, kind: str, temperature: float, operator: str,
                  lambda_stl: float, lambda_ach: float, separation_distance: float = 0.0,
-                 lambda_sep: float = 0.0, robustness_target: float | None = None
-                 ) -> PlanLoss:
+                 lambda_sep: float = 0.0, robustness_target: float | None = None,
+                 trace: str = "plan", goal_radius: float = 0.3, parking_distance: float = 0.0,
+                 lambda_park: float = 0.0) -> PlanLoss:
     """Loss of a batch of plans [B, N, T+1, 2] from their episodes' start states [B, ...].
 
     With `robustness_target`, robustness counts only up to it (the STL term is a hinge): a plan
     robust enough leaves the other terms to act, and every agent's plan, not the average, is
     pushed to the target. Reach positions lie within the goal radius of their waypoints, so a
-    target above the goal radius is what makes the followed trajectory satisfy the spec."""
-    robustness = stl_robustness(spec, waypoints, temperature, operator)
+    target above the goal radius is what makes the followed trajectory satisfy the spec.
+    `trace` picks what the STL term scores (trace_robustness)."""
+    robustness = trace_robustness(spec, waypoints, starts.agents[..., :2], trace, goal_radius,
+                                  temperature, operator)
     if robustness_target is not None:
         robustness = jnp.minimum(robustness, robustness_target)
     frozen = jax.lax.stop_gradient(controller_weights)
@@ -112,6 +161,8 @@ def planner_loss(waypoints: Array, starts: EnvState, *, spec: CompiledSpec, env:
     # lambda_sep may be traced (a schedule), so the term is skipped on the distance alone
     crowding = jnp.mean(jax.vmap(lambda plan: separation(plan, separation_distance))(
         waypoints)) if separation_distance > 0 else jnp.zeros((), waypoints.dtype)
+    blocking = jnp.mean(jax.vmap(lambda plan: parking(plan, parking_distance))(
+        waypoints)) if parking_distance > 0 else jnp.zeros((), waypoints.dtype)
     rho, d = jnp.mean(robustness), jnp.mean(gaps)
-    return PlanLoss(-lambda_stl * rho + lambda_ach * d + lambda_sep * crowding, rho, d,
-                    crowding)
+    return PlanLoss(-lambda_stl * rho + lambda_ach * d + lambda_sep * crowding
+                    + lambda_park * blocking, rho, d, crowding, blocking)

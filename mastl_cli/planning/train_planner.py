@@ -24,7 +24,7 @@ from mastl_cli.io.checkpoint import (CheckpointError, load_checkpoint, load_trai
                                      save_checkpoint)
 from mastl_cli.io.training_loop import run_resumable
 from mastl_cli.planning.checkpoints import KIND, network_metadata, spec_metadata
-from mastl_cli.planning.losses import ACHIEVABILITY, planner_loss
+from mastl_cli.planning.losses import ACHIEVABILITY, ROBUSTNESS_TRACES, planner_loss
 from mastl_cli.planning.planner import PlannerConfig, init_planner, plan_waypoints
 from mastl_cli.stl import SMOOTH_OPERATORS, CompiledSpec, compile_spec
 
@@ -47,7 +47,15 @@ class PlannerTrainConfig:
     # lambda_sep ramps linearly from 0 to full between these fractions of the steps (both 0:
     # full from the start); a plan that first learns to satisfy the spec is then spread apart
     separation_ramp: tuple[float, float] = (0.0, 0.0)
+    # the last waypoint (where a finished agent parks) at least this far from every waypoint
+    # of the others (0: off)
+    parking_distance: float = 0.0
+    lambda_park: float = 10.0
     robustness_target: float | None = 0.45  # robustness counts up to this (a hinge)
+    # what the STL term scores: the waypoints ("plan") or also where a follower reaches them
+    # ("reach", see losses.trace_robustness)
+    robustness_trace: str = "plan"
+    goal_radius: float = 0.3  # the follower's r_goal, for the "reach" trace
     temperature: float = 20.0  # hardness of the smooth max/min
     operator: str = "logsumexp"
     seed: int = 0
@@ -56,6 +64,9 @@ class PlannerTrainConfig:
         if self.achievability not in ACHIEVABILITY:
             raise MastlError(f"unknown achievability loss '{self.achievability}'; choose one "
                              f"of {', '.join(ACHIEVABILITY)}")
+        if self.robustness_trace not in ROBUSTNESS_TRACES:
+            raise MastlError(f"unknown robustness trace '{self.robustness_trace}'; choose one "
+                             f"of {', '.join(ROBUSTNESS_TRACES)}")
         if self.operator not in SMOOTH_OPERATORS:
             raise MastlError(f"unknown smooth operator '{self.operator}'; choose one of "
                              f"{', '.join(SMOOTH_OPERATORS)}")
@@ -118,7 +129,10 @@ def make_train(env: Env, spec: CompiledSpec, length: int, interval: int,
                             lambda_stl=config.lambda_stl, lambda_ach=config.lambda_ach,
                             separation_distance=config.separation_distance,
                             lambda_sep=lambda_sep,
-                            robustness_target=config.robustness_target)
+                            robustness_target=config.robustness_target,
+                            trace=config.robustness_trace, goal_radius=config.goal_radius,
+                            parking_distance=config.parking_distance,
+                            lambda_park=config.lambda_park)
         return loss.total, (loss, waypoints)
 
     def iterate(state: PlannerTrainState) -> tuple[PlannerTrainState, dict]:
@@ -131,7 +145,7 @@ def make_train(env: Env, spec: CompiledSpec, length: int, interval: int,
         metrics = {"loss": loss.total, "robustness_smooth": loss.robustness,
                    "robustness_exact": jnp.mean(exact),
                    "satisfied": jnp.mean(exact >= 0), "achievability": loss.achievability,
-                   "separation": loss.separation}
+                   "separation": loss.separation, "parking": loss.parking}
         return PlannerTrainState(optax.apply_updates(state.weights, updates), opt_state, key,
                                  state.iteration + 1), metrics
 
