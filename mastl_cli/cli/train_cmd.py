@@ -40,8 +40,9 @@ def train_command(
         help="Distance the separation loss keeps between agents' waypoints."),
     separation_ramp: Tuple[float, float] = typer.Option(
         (0.0, 0.0), "--separation-ramp", metavar="START END",
-        help="Ramp the separation weight from 0 to W between these fractions of the steps "
-             "(0 0: full from the start); the plans first learn the spec, then spread out."),
+        help="Ramp the separation and parking weights from 0 to theirs between these "
+             "fractions of the steps (0 0: full from the start); the plans first learn the "
+             "spec, then spread out."),
     parking_distance: float = typer.Option(
         0.0, "--parking-distance", metavar="D",
         help="Keep each agent's last waypoint, where it parks when finished, D from every "

@@ -158,7 +158,7 @@ def planner_loss(waypoints: Array, starts: EnvState, *, spec: CompiledSpec, env:
     frozen = jax.lax.stop_gradient(controller_weights)
     gaps = jax.vmap(lambda start, plan: achievability(
         kind, env, params, controller, frozen, start, plan, interval))(starts, waypoints)
-    # lambda_sep may be traced (a schedule), so the term is skipped on the distance alone
+    # the lambdas may be traced (a schedule), so a term is skipped on its distance alone
     crowding = jnp.mean(jax.vmap(lambda plan: separation(plan, separation_distance))(
         waypoints)) if separation_distance > 0 else jnp.zeros((), waypoints.dtype)
     blocking = jnp.mean(jax.vmap(lambda plan: parking(plan, parking_distance))(

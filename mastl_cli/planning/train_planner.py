@@ -44,8 +44,8 @@ class PlannerTrainConfig:
     lambda_ach: float = 10.0
     lambda_sep: float = 10.0
     separation_distance: float = 0.5  # waypoints of two agents at one plan time, at least
-    # lambda_sep ramps linearly from 0 to full between these fractions of the steps (both 0:
-    # full from the start); a plan that first learns to satisfy the spec is then spread apart
+    # lambda_sep and lambda_park ramp linearly from 0 to full between these fractions of the
+    # steps (both 0: full from the start); a plan that first learns the spec is then spread
     separation_ramp: tuple[float, float] = (0.0, 0.0)
     # the last waypoint (where a finished agent parks) at least this far from every waypoint
     # of the others (0: off)
@@ -114,13 +114,14 @@ def make_train(env: Env, spec: CompiledSpec, length: int, interval: int,
         return PlannerTrainState(weights, optimizer.init(weights), key,
                                  jnp.zeros((), jnp.int32))
 
-    def separation_weight(iteration: Array) -> Array:
+    def crowding_scale(iteration: Array) -> Array:
+        """0 to 1 along the ramp: the share of lambda_sep and lambda_park in force."""
         start, end = config.separation_ramp
         progress = iteration / config.steps
         ramp = jnp.clip((progress - start) / max(end - start, 1e-9), 0.0, 1.0)
-        return config.lambda_sep * jnp.where(progress >= end, 1.0, ramp)
+        return jnp.where(progress >= end, 1.0, ramp)
 
-    def loss_fn(weights, starts, lambda_sep):
+    def loss_fn(weights, starts, scale):
         waypoints = plan(weights, starts)
         loss = planner_loss(waypoints, starts, spec=spec, env=env, params=params,
                             controller=controller, controller_weights=controller_weights,
@@ -128,18 +129,18 @@ def make_train(env: Env, spec: CompiledSpec, length: int, interval: int,
                             temperature=config.temperature, operator=config.operator,
                             lambda_stl=config.lambda_stl, lambda_ach=config.lambda_ach,
                             separation_distance=config.separation_distance,
-                            lambda_sep=lambda_sep,
+                            lambda_sep=config.lambda_sep * scale,
                             robustness_target=config.robustness_target,
                             trace=config.robustness_trace, goal_radius=config.goal_radius,
                             parking_distance=config.parking_distance,
-                            lambda_park=config.lambda_park)
+                            lambda_park=config.lambda_park * scale)
         return loss.total, (loss, waypoints)
 
     def iterate(state: PlannerTrainState) -> tuple[PlannerTrainState, dict]:
         key, episode_key = jax.random.split(state.key)
         starts = reset(jax.random.split(episode_key, config.batch_size))
         (_, (loss, waypoints)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
-            state.weights, starts, separation_weight(state.iteration))
+            state.weights, starts, crowding_scale(state.iteration))
         updates, opt_state = optimizer.update(grads, state.opt_state, state.weights)
         exact = spec.robustness(waypoints)
         metrics = {"loss": loss.total, "robustness_smooth": loss.robustness,
