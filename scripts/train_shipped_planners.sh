@@ -10,7 +10,8 @@ mkdir -p logs
 
 recipe() {  # spec -> the flags beyond mastl train's defaults
     case $1 in
-        cover|branch) echo "--steps 1500 --step-scale 1.0" ;;
+        # score the spec also where the followers reach the waypoints (the reach trace)
+        cover|branch) echo "--steps 1500 --step-scale 1.0 --robustness-trace reach --robustness-target 0.15 --stl-weight 2" ;;
         # separation fights the spec while the plans still learn to loop: ramp it in late
         loop) echo "--steps 3000 --separation-ramp 0.5 0.8 --separation-distance 0.3" ;;
         signal) echo "--steps 3000 --separation-ramp 0.5 0.8 --separation-distance 0.3 --step-scale 1.0" ;;
