@@ -8,14 +8,18 @@ set -u
 MASTL=${MASTL:-.venv/bin/mastl}
 mkdir -p logs
 
+# The recipes are DubinsCar's. The shipped si and di planners (seq, cover) predate them and
+# were trained with --steps 1500 alone; each checkpoint's metadata.json records its command.
+REACH="--robustness-trace reach --robustness-target 0.15 --stl-weight 2"
 recipe() {  # spec -> the flags beyond mastl train's defaults
     case $1 in
         # score the spec also where the followers reach the waypoints (the reach trace)
-        cover|branch) echo "--steps 1500 --step-scale 1.0 --robustness-trace reach --robustness-target 0.15 --stl-weight 2" ;;
+        seq) echo "--steps 1500 --step-scale 2.5 $REACH" ;;
+        cover|branch) echo "--steps 1500 --step-scale 1.0 $REACH" ;;
         # separation fights the spec while the plans still learn to loop: ramp it in late
         loop) echo "--steps 3000 --separation-ramp 0.5 0.8 --separation-distance 0.3" ;;
-        signal) echo "--steps 3000 --separation-ramp 0.5 0.8 --separation-distance 0.3 --step-scale 1.0" ;;
-        *) echo "--steps 1500" ;;
+        # and every agent ends in D: keep where each parks off the others' way
+        signal) echo "--steps 3000 --separation-ramp 0.5 0.8 --separation-distance 0.3 --step-scale 1.0 --parking-distance 0.4" ;;
     esac
 }
 
