@@ -26,6 +26,7 @@ from mastl_cli.io.training_loop import run_resumable
 from mastl_cli.planning.checkpoints import KIND, network_metadata, spec_metadata
 from mastl_cli.planning.losses import ACHIEVABILITY, ROBUSTNESS_TRACES, planner_loss
 from mastl_cli.planning.planner import PlannerConfig, init_planner, plan_waypoints
+from mastl_cli.sim import FollowConfig
 from mastl_cli.stl import SMOOTH_OPERATORS, CompiledSpec, compile_spec
 
 
@@ -55,7 +56,7 @@ class PlannerTrainConfig:
     # what the STL term scores: the waypoints ("plan") or also where a follower reaches them
     # ("reach", see losses.trace_robustness)
     robustness_trace: str = "plan"
-    goal_radius: float = 0.3  # the follower's r_goal, for the "reach" trace
+    goal_radius: float = FollowConfig.goal_radius  # the follower's r_goal, for "reach"
     temperature: float = 20.0  # hardness of the smooth max/min
     operator: str = "logsumexp"
     seed: int = 0
