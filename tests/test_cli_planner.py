@@ -37,7 +37,8 @@ def trained(tmp_path_factory):
     planner = root / "gnn-ode"
     result = invoke("train", spec, "--env", "si", "--steps", "3", "--width", "8", "--n", "3",
                     "--separation-ramp", "0.5", "0.8", "--robustness-trace", "reach",
-                    "--stl-weight", "2", "--controller-checkpoint", controller,
+                    "--stl-weight", "2", "--reach-radius", "0.4",
+                    "--controller-checkpoint", controller,
                     "--out", planner)
     assert result.exit_code == 0, result.output
     assert "finished at step 3/3" in result.stdout
@@ -55,6 +56,7 @@ def test_train_writes_a_checkpoint_bound_to_the_spec(trained):
     assert "--separation-ramp 0.5 0.8" in metadata["command"]
     training = metadata["training"]
     assert training["robustness_trace"] == "reach" and training["lambda_stl"] == 2.0
+    assert training["goal_radius"] == 0.4
 
 
 def test_plan_json_is_deterministic_and_fits_any_n(trained, tmp_path):

@@ -58,6 +58,10 @@ def train_command(
         help="What the STL term scores: plan (the waypoints, the paper's) or reach (also "
              "where a follower first comes within the goal radius of each waypoint, the "
              "positions mastl eval scores the spec on)."),
+    reach_radius: float = typer.Option(
+        0.3, "--reach-radius", metavar="R",
+        help="Radius the reach trace's follower reaches a waypoint within (the follower's "
+             "r_goal is 0.3; more leaves a margin for turns)."),
     temperature: float = typer.Option(20.0, "--temperature", metavar="TAU",
                                       help="Hardness of the smooth robustness."),
     operator: str = typer.Option("logsumexp", "--operator", metavar="OP",
@@ -102,10 +106,10 @@ def train_command(
     env = get_env(env_name)
     if n_agents < 1 or checkpoint_every < 1 or width < 1 \
             or min(obstacles, separation, parking_distance, parking_weight) < 0 \
-            or not min(stl_weight, temperature, step_scale) > 0:
+            or not min(stl_weight, temperature, step_scale, reach_radius) > 0:
         raise MastlError("--n, --checkpoint-every and --width must be >= 1, --obstacles, "
                          "--separation-weight and the --parking options >= 0, and "
-                         "--stl-weight, --temperature and --step-scale > 0")
+                         "--stl-weight, --temperature, --step-scale and --reach-radius > 0")
     if resume is not None:
         recorded, config = resumed_settings(resume, out, kind=KIND, noun="planner",
                                             command="mastl train",
@@ -123,7 +127,7 @@ def train_command(
             separation_ramp=separation_ramp, parking_distance=parking_distance,
             lambda_park=parking_weight,
             robustness_target=None if robustness_target == float("inf") else robustness_target,
-            robustness_trace=robustness_trace,
+            robustness_trace=robustness_trace, goal_radius=reach_radius,
             temperature=temperature, operator=operator, seed=seed,
             **({} if steps is None else {"steps": steps}))
         if out is None:
