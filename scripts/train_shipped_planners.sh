@@ -14,7 +14,9 @@ REACH="--robustness-trace reach --robustness-target 0.15 --stl-weight 2"
 recipe() {  # spec -> the flags beyond mastl train's defaults
     case $1 in
         # score the spec also where the followers reach the waypoints (the reach trace)
-        seq|cover) echo "--steps 1500 --step-scale 2.5 $REACH" ;;
+        # seq: model the reach at 0.4 m, a margin for the car's turns
+        seq) echo "--steps 1500 --step-scale 2.5 $REACH --reach-radius 0.4" ;;
+        cover) echo "--steps 1500 --step-scale 2.5 $REACH" ;;
         branch) echo "--steps 1500 --step-scale 1.0 $REACH" ;;
         # separation fights the spec while the plans still learn to loop: ramp it in late
         loop) echo "--steps 3000 --separation-ramp 0.5 0.8 --separation-distance 0.3" ;;
