@@ -54,8 +54,7 @@ def main() -> None:
     missed = reached & ~reach_sat
     stuck = np.bincount(np.asarray(rollout.final.target)[~reached],
                         minlength=spec.plan.length + 1)
-    entries = jax.vmap(lambda s, w: entry_points(s, w, follow.goal_radius))(
-        episodes.agents[..., :2], waypoints)
+    entries = entry_points(episodes.agents[..., :2], waypoints, follow.goal_radius)
     entry_sat = np.asarray(compiled.robustness(entries)) >= 0
     error = np.linalg.norm(np.asarray(entries) - np.asarray(rollout.final.reach_position),
                            axis=-1)[reached]

@@ -149,3 +149,25 @@ def test_milp_plans_carry_each_agents_status(tmp_path):
                                       "ball(center=(0, 0), radius=0.5)"))
     result = invoke("plan", ball, "--env", "dubins", "--n", "2", "--planner", "milp")
     assert result.exit_code == 2 and "cannot encode ball regions" in result.stderr
+
+
+def test_train_option_defaults_are_the_configs_defaults():
+    # the CLI spells its defaults out (it imports the planning layer only when it runs), so
+    # this keeps them from drifting away from PlannerTrainConfig's and PlannerConfig's
+    import typer.main
+
+    options = {p.name: p.default for p in typer.main.get_command(app).commands["train"].params}
+    training, network = PlannerTrainConfig(), PlannerConfig()
+    fields = {"n_agents": "n_agents", "obstacles": "n_obstacles",
+              "achievability": "achievability", "stl_weight": "lambda_stl",
+              "separation": "lambda_sep", "separation_distance": "separation_distance",
+              "separation_ramp": "separation_ramp", "parking_distance": "parking_distance",
+              "parking_weight": "lambda_park", "robustness_target": "robustness_target",
+              "robustness_trace": "robustness_trace", "reach_radius": "goal_radius",
+              "temperature": "temperature", "operator": "operator", "seed": "seed"}
+    for option, field in fields.items():
+        assert tuple(np.atleast_1d(options[option])) == tuple(
+            np.atleast_1d(getattr(training, field))), option
+    assert options["width"] == network.gnn.width
+    assert options["step_scale"] == network.step_scale
+    assert options["planner"] == network.kind

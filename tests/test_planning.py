@@ -135,7 +135,7 @@ def test_reach_trace_robustness_is_the_smaller_of_plan_and_entries(spec):
     starts = jnp.asarray(rng.uniform(-1, 3, (3, 4, 2)))
     plan = trace_robustness(compiled, waypoints, starts, "plan", 0.3, 20.0, "logsumexp")
     reach = trace_robustness(compiled, waypoints, starts, "reach", 0.3, 20.0, "logsumexp")
-    entries = jax.vmap(lambda s, w: entry_points(s, w, 0.3))(starts, waypoints)
+    entries = entry_points(starts, waypoints, 0.3)
     np.testing.assert_allclose(reach, jnp.minimum(
         plan, compiled.robustness(entries, 20.0, "logsumexp")), rtol=1e-6)
     assert plan.shape == (3, 4) and bool(jnp.any(reach < plan))

@@ -34,8 +34,8 @@ def stl_robustness(spec: CompiledSpec, waypoints: Array, temperature: float,
 
 def entry_points(start: Array, waypoints: Array, goal_radius: float) -> Array:
     """Where a straight-line follower first comes within `goal_radius` of each waypoint
-    [N, T+1, 2], heading from `start` [N, 2] to waypoint 0, then from each such point to the
-    next waypoint (a waypoint already within the radius is reached where the agent stands).
+    [..., T+1, 2], heading from `start` [..., 2] to waypoint 0, then from each such point to
+    the next waypoint (a waypoint already within the radius is reached where the agent stands).
 
     The follower records its position when it reaches a waypoint (mastl_cli.sim.closed_loop),
     and with the paper's intervals the agents run late, so that position lies on the radius,
@@ -47,8 +47,8 @@ def entry_points(start: Array, waypoints: Array, goal_radius: float) -> Array:
         entry = jnp.where(gap < goal_radius, previous, waypoint + goal_radius * offset / gap)
         return entry, entry
 
-    _, entries = jax.lax.scan(step, start, jnp.swapaxes(waypoints, 0, 1))
-    return jnp.swapaxes(entries, 0, 1)
+    _, entries = jax.lax.scan(step, start, jnp.moveaxis(waypoints, -2, 0))
+    return jnp.moveaxis(entries, 0, -2)
 
 
 def trace_robustness(spec: CompiledSpec, waypoints: Array, starts: Array, trace: str,
@@ -60,9 +60,7 @@ def trace_robustness(spec: CompiledSpec, waypoints: Array, starts: Array, trace:
     robustness = stl_robustness(spec, waypoints, temperature, operator)
     if trace == "plan":
         return robustness
-    entries = jax.vmap(entry_points, in_axes=(0, 0, None))(
-        starts.reshape((-1,) + starts.shape[-2:]),
-        waypoints.reshape((-1,) + waypoints.shape[-3:]), goal_radius).reshape(waypoints.shape)
+    entries = entry_points(starts, waypoints, goal_radius)
     return jnp.minimum(robustness, stl_robustness(spec, entries, temperature, operator))
 
 
