@@ -37,7 +37,7 @@ def trained(tmp_path_factory):
     planner = root / "gnn-ode"
     result = invoke("train", spec, "--env", "si", "--steps", "3", "--width", "8", "--n", "3",
                     "--separation-ramp", "0.5", "0.8", "--robustness-trace", "reach",
-                    "--stl-weight", "2", "--reach-radius", "0.4",
+                    "--stl-weight", "2", "--reach-radius", "0.4", "--also-n", "6",
                     "--controller-checkpoint", controller,
                     "--out", planner)
     assert result.exit_code == 0, result.output
@@ -56,7 +56,7 @@ def test_train_writes_a_checkpoint_bound_to_the_spec(trained):
     assert "--separation-ramp 0.5 0.8" in metadata["command"]
     training = metadata["training"]
     assert training["robustness_trace"] == "reach" and training["lambda_stl"] == 2.0
-    assert training["goal_radius"] == 0.4
+    assert training["goal_radius"] == 0.4 and training["also_n_agents"] == [6]
 
 
 def test_plan_json_is_deterministic_and_fits_any_n(trained, tmp_path):
@@ -158,6 +158,7 @@ def test_train_option_defaults_are_the_configs_defaults():
 
     options = {p.name: p.default for p in typer.main.get_command(app).commands["train"].params}
     training, network = PlannerTrainConfig(), PlannerConfig()
+    assert not options["also_n"] and not training.also_n_agents
     fields = {"n_agents": "n_agents", "obstacles": "n_obstacles",
               "achievability": "achievability", "stl_weight": "lambda_stl",
               "separation": "lambda_sep", "separation_distance": "separation_distance",

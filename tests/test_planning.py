@@ -233,6 +233,45 @@ def test_a_few_training_steps_lower_the_loss(spec):
     assert float(metrics["robustness_exact"]) > -1.0
 
 
+def test_extra_agent_counts_add_their_loss_with_as_many_agents_in_all(spec):
+    env = get_env("si")
+    controller, controller_weights = get_controller("nominal", env)
+    planner = PlannerConfig(kind="gnn-ode", gnn=TINY)
+    config = PlannerTrainConfig(n_agents=3, also_n_agents=(6,), batch_size=4, steps=10,
+                                separation_distance=1.0, parking_distance=0.5)
+    compiled = compile_spec(spec)
+    trainer = make_train(env, compiled, 4, 5, planner, config, controller, controller_weights)
+    state = trainer.init()
+    metrics = trainer.iterate(state)[1]
+    params = trainer.params
+
+    def reference(key, n_agents, n_episodes):
+        starts = jax.vmap(lambda k: env.reset(k, params, n_agents))(
+            jax.random.split(key, n_episodes))
+        waypoints = jax.vmap(lambda s: plan_waypoints(state.weights, s, env, params, planner,
+                                                      4))(starts)
+        return planner_loss(waypoints, starts, spec=compiled, env=env, params=params,
+                            controller=controller, controller_weights=controller_weights,
+                            interval=5, kind=config.achievability,
+                            temperature=config.temperature, operator=config.operator,
+                            lambda_stl=config.lambda_stl, lambda_ach=config.lambda_ach,
+                            separation_distance=config.separation_distance,
+                            lambda_sep=config.lambda_sep,
+                            robustness_target=config.robustness_target,
+                            trace=config.robustness_trace, goal_radius=config.goal_radius,
+                            parking_distance=config.parking_distance,
+                            lambda_park=config.lambda_park)
+
+    _, main_key, crowd_key = jax.random.split(state.key, 3)
+    main, crowd = reference(main_key, 3, 4), reference(crowd_key, 6, 2)  # 12 agents each
+    np.testing.assert_allclose(float(metrics["loss"]), (float(main.total)
+                                                        + float(crowd.total)) / 2, rtol=1e-5)
+    np.testing.assert_allclose(float(metrics["separation"]), float(main.separation), rtol=1e-5)
+    assert abs(float(crowd.total) - float(main.total)) > 1e-3  # the two batches differ
+    with pytest.raises(MastlError, match="agent count"):
+        PlannerTrainConfig(also_n_agents=(0,))
+
+
 def test_separation_ramp_starts_at_zero_weight_and_reaches_the_full_weight(spec):
     env = get_env("si")
     controller, controller_weights = get_controller("nominal", env)

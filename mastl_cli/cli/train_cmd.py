@@ -21,6 +21,10 @@ def train_command(
     planner: str = typer.Option("gnn-ode", "--planner", metavar="KIND",
                                 help="gnn-ode (the paper's) or ode (its ablation)."),
     n_agents: int = typer.Option(8, "--n", metavar="N", help="Agents per training episode."),
+    also_n: Optional[list[int]] = typer.Option(
+        None, "--also-n", metavar="N",
+        help="Also train each step on episodes of N agents, as many agents in all as the "
+             "--n batch (repeatable): a curriculum of crowds for the GNN."),
     obstacles: int = typer.Option(0, "--obstacles", metavar="M",
                                   help="Obstacles per training episode."),
     steps: Optional[int] = typer.Option(None, "--steps", metavar="STEPS",
@@ -104,10 +108,11 @@ def train_command(
 
     spec = load_spec(spec_path)
     env = get_env(env_name)
-    if n_agents < 1 or checkpoint_every < 1 or width < 1 \
+    if min([n_agents, *(also_n or [])]) < 1 or checkpoint_every < 1 or width < 1 \
             or min(obstacles, separation, parking_distance, parking_weight) < 0 \
             or not min(stl_weight, temperature, step_scale, reach_radius) > 0:
-        raise MastlError("--n, --checkpoint-every and --width must be >= 1, --obstacles, "
+        raise MastlError("--n, --also-n, --checkpoint-every and --width must be >= 1, "
+                         "--obstacles, "
                          "--separation-weight and the --parking options >= 0, and "
                          "--stl-weight, --temperature, --step-scale and --reach-radius > 0")
     if resume is not None:
@@ -121,7 +126,7 @@ def train_command(
         planner_config = PlannerConfig(kind=planner, gnn=GnnConfig(width=width, layers=2),
                                        step_scale=step_scale)
         config = PlannerTrainConfig(
-            n_agents=n_agents, n_obstacles=obstacles, achievability=achievability,
+            n_agents=n_agents, also_n_agents=tuple(also_n or ()), n_obstacles=obstacles, achievability=achievability,
             lambda_stl=stl_weight,
             lambda_sep=separation, separation_distance=separation_distance,
             separation_ramp=separation_ramp, parking_distance=parking_distance,

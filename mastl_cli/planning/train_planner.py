@@ -33,6 +33,10 @@ from mastl_cli.stl import SMOOTH_OPERATORS, CompiledSpec, compile_spec
 @dataclass(frozen=True)
 class PlannerTrainConfig:
     n_agents: int = 8
+    # each Adam step also trains on episodes of these agent counts, with as many agents in all
+    # as the main batch (batch_size * n_agents / n episodes, at least 1): the GNN then sees the
+    # crowds it will plan for, not only 8-agent graphs
+    also_n_agents: tuple[int, ...] = ()
     n_obstacles: int = 0
     area_size: float = 4.0
     batch_size: int = 16  # episodes per Adam step
@@ -72,6 +76,9 @@ class PlannerTrainConfig:
             raise MastlError(f"unknown smooth operator '{self.operator}'; choose one of "
                              f"{', '.join(SMOOTH_OPERATORS)}")
         object.__setattr__(self, "separation_ramp", tuple(self.separation_ramp))  # from JSON
+        object.__setattr__(self, "also_n_agents", tuple(self.also_n_agents))
+        if any(n < 1 for n in (self.n_agents, *self.also_n_agents)):
+            raise MastlError("every agent count to train on must be >= 1")
         start, end = self.separation_ramp
         if not 0 <= start <= end <= 1:
             raise MastlError(f"the separation ramp must satisfy 0 <= start <= end <= 1, got "
@@ -105,7 +112,8 @@ def make_train(env: Env, spec: CompiledSpec, length: int, interval: int,
     optimizer = optax.chain(optax.clip_by_global_norm(config.grad_clip),
                             optax.adamw(schedule, weight_decay=1e-4))
     optimizer = optax.apply_if_finite(optimizer, max_consecutive_errors=1_000_000)
-    reset = jax.vmap(lambda key: env.reset(key, params, config.n_agents))
+    team_sizes = (config.n_agents, *config.also_n_agents)
+    batch_sizes = [max(1, round(config.batch_size * config.n_agents / n)) for n in team_sizes]
     plan = jax.vmap(lambda weights, state: plan_waypoints(weights, state, env, params, planner,
                                                           length), in_axes=(None, 0))
 
@@ -137,14 +145,20 @@ def make_train(env: Env, spec: CompiledSpec, length: int, interval: int,
                             lambda_park=config.lambda_park * scale)
         return loss.total, (loss, waypoints)
 
+    def combined_loss(weights, batches, scale):
+        """Mean of the losses over the agent counts; aux: the main (first) count's."""
+        losses = [loss_fn(weights, starts, scale) for starts in batches]
+        return sum(total for total, _ in losses) / len(losses), losses[0][1]
+
     def iterate(state: PlannerTrainState) -> tuple[PlannerTrainState, dict]:
-        key, episode_key = jax.random.split(state.key)
-        starts = reset(jax.random.split(episode_key, config.batch_size))
-        (_, (loss, waypoints)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
-            state.weights, starts, crowding_scale(state.iteration))
+        key, *episode_keys = jax.random.split(state.key, 1 + len(team_sizes))
+        batches = [jax.vmap(lambda k, n=n: env.reset(k, params, n))(jax.random.split(ek, b))
+                   for n, b, ek in zip(team_sizes, batch_sizes, episode_keys)]
+        (total, (loss, waypoints)), grads = jax.value_and_grad(combined_loss, has_aux=True)(
+            state.weights, batches, crowding_scale(state.iteration))
         updates, opt_state = optimizer.update(grads, state.opt_state, state.weights)
         exact = spec.robustness(waypoints)
-        metrics = {"loss": loss.total, "robustness_smooth": loss.robustness,
+        metrics = {"loss": total, "robustness_smooth": loss.robustness,
                    "robustness_exact": jnp.mean(exact),
                    "satisfied": jnp.mean(exact >= 0), "achievability": loss.achievability,
                    "separation": loss.separation, "parking": loss.parking}
