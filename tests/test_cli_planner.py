@@ -38,6 +38,7 @@ def trained(tmp_path_factory):
     result = invoke("train", spec, "--env", "si", "--steps", "3", "--width", "8", "--n", "3",
                     "--separation-ramp", "0.5", "0.8", "--robustness-trace", "reach",
                     "--stl-weight", "2", "--reach-radius", "0.4", "--also-n", "6",
+                    "--plan-robustness-target", "0.35",
                     "--controller-checkpoint", controller,
                     "--out", planner)
     assert result.exit_code == 0, result.output
@@ -57,6 +58,7 @@ def test_train_writes_a_checkpoint_bound_to_the_spec(trained):
     training = metadata["training"]
     assert training["robustness_trace"] == "reach" and training["lambda_stl"] == 2.0
     assert training["goal_radius"] == 0.4 and training["also_n_agents"] == [6]
+    assert training["plan_robustness_target"] == 0.35
 
 
 def test_plan_json_is_deterministic_and_fits_any_n(trained, tmp_path):
@@ -165,6 +167,7 @@ def test_train_option_defaults_are_the_configs_defaults():
               "separation_ramp": "separation_ramp", "parking_distance": "parking_distance",
               "parking_weight": "lambda_park", "robustness_target": "robustness_target",
               "robustness_trace": "robustness_trace", "reach_radius": "goal_radius",
+              "plan_robustness_target": "plan_robustness_target",
               "temperature": "temperature", "operator": "operator", "seed": "seed"}
     for option, field in fields.items():
         assert tuple(np.atleast_1d(options[option])) == tuple(

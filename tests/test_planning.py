@@ -141,6 +141,30 @@ def test_reach_trace_robustness_is_the_smaller_of_plan_and_entries(spec):
     assert plan.shape == (3, 4) and bool(jnp.any(reach < plan))
 
 
+def test_plan_target_adds_the_plans_own_robustness_up_to_its_hinge(spec):
+    env = get_env("si")
+    params = planning_params(env)
+    controller, controller_weights = get_controller("nominal", env)
+    compiled = compile_spec(spec)
+    starts = planning_episodes(env, params, 4, [0, 1, 2])
+    rng = np.random.default_rng(2)
+    waypoints = rng.uniform(-1, 3, (3, 4, 5, 2))
+    # half the agents hold plans through the middles of A, then B (robustness up to 0.5)
+    waypoints[:, :2] = np.array([[0, 0]] * 3 + [[2, 2]] * 2) + rng.normal(0, 0.15, (3, 2, 5, 2))
+    waypoints = jnp.asarray(waypoints, jnp.float32)
+    common = dict(spec=compiled, env=env, params=params, controller=controller,
+                  controller_weights=controller_weights, interval=5, kind="none",
+                  temperature=20.0, operator="logsumexp", lambda_stl=2.0, lambda_ach=0.0,
+                  robustness_target=0.15, trace="reach")
+    without = planner_loss(waypoints, starts, **common)
+    with_plan = planner_loss(waypoints, starts, plan_target=0.2, **common)
+    plan = np.asarray(compiled.robustness(waypoints, 20.0, "logsumexp"))
+    assert (plan > 0.2).any() and (plan < 0.2).any()  # both sides of the hinge are exercised
+    np.testing.assert_allclose(float(with_plan.total), float(without.total)
+                               - 2.0 * np.minimum(plan, 0.2).mean(), rtol=1e-5)
+    np.testing.assert_allclose(float(with_plan.robustness), float(without.robustness))
+
+
 def test_parking_counts_the_last_waypoint_against_every_waypoint_of_the_others():
     rng = np.random.default_rng(1)
     plan = rng.uniform(0, 1.5, (4, 3, 2))

@@ -62,6 +62,11 @@ def train_command(
         help="What the STL term scores: plan (the waypoints, the paper's) or reach (also "
              "where a follower first comes within the goal radius of each waypoint, the "
              "positions mastl eval scores the spec on)."),
+    plan_robustness_target: Optional[float] = typer.Option(
+        None, "--plan-robustness-target", metavar="R",
+        help="The plan's own robustness also counts, up to R (a second hinge, off by "
+             "default); with R above the goal radius, a waypoint reached from any side, as "
+             "when an agent swerves round another, still satisfies the spec."),
     reach_radius: float = typer.Option(
         0.3, "--reach-radius", metavar="R",
         help="Radius the reach trace's follower reaches a waypoint within (the follower's "
@@ -133,6 +138,7 @@ def train_command(
             lambda_park=parking_weight,
             robustness_target=None if robustness_target == float("inf") else robustness_target,
             robustness_trace=robustness_trace, goal_radius=reach_radius,
+            plan_robustness_target=plan_robustness_target,
             temperature=temperature, operator=operator, seed=seed,
             **({} if steps is None else {"steps": steps}))
         if out is None:

@@ -141,18 +141,25 @@ def planner_loss(waypoints: Array, starts: EnvState, *, spec: CompiledSpec, env:
                  lambda_stl: float, lambda_ach: float, separation_distance: float = 0.0,
                  lambda_sep: float = 0.0, robustness_target: float | None = None,
                  trace: str = "plan", goal_radius: float = 0.3, parking_distance: float = 0.0,
-                 lambda_park: float = 0.0) -> PlanLoss:
+                 lambda_park: float = 0.0, plan_target: float | None = None) -> PlanLoss:
     """Loss of a batch of plans [B, N, T+1, 2] from their episodes' start states [B, ...].
 
     With `robustness_target`, robustness counts only up to it (the STL term is a hinge): a plan
     robust enough leaves the other terms to act, and every agent's plan, not the average, is
     pushed to the target. Reach positions lie within the goal radius of their waypoints, so a
     target above the goal radius is what makes the followed trajectory satisfy the spec.
-    `trace` picks what the STL term scores (trace_robustness)."""
+    `trace` picks what the STL term scores (trace_robustness). With `plan_target`, the plan's
+    own robustness counts too, up to that second hinge: a plan robust by more than the goal
+    radius satisfies the spec wherever within the radius its waypoints are reached, from any
+    side, as when the safe controller makes an agent swerve."""
     robustness = trace_robustness(spec, waypoints, starts.agents[..., :2], trace, goal_radius,
                                   temperature, operator)
     if robustness_target is not None:
         robustness = jnp.minimum(robustness, robustness_target)
+    plan_term = jnp.zeros((), waypoints.dtype)
+    if plan_target is not None:
+        plan_term = jnp.mean(jnp.minimum(
+            stl_robustness(spec, waypoints, temperature, operator), plan_target))
     frozen = jax.lax.stop_gradient(controller_weights)
     gaps = jax.vmap(lambda start, plan: achievability(
         kind, env, params, controller, frozen, start, plan, interval))(starts, waypoints)
@@ -162,5 +169,5 @@ def planner_loss(waypoints: Array, starts: EnvState, *, spec: CompiledSpec, env:
     blocking = jnp.mean(jax.vmap(lambda plan: parking(plan, parking_distance))(
         waypoints)) if parking_distance > 0 else jnp.zeros((), waypoints.dtype)
     rho, d = jnp.mean(robustness), jnp.mean(gaps)
-    return PlanLoss(-lambda_stl * rho + lambda_ach * d + lambda_sep * crowding
+    return PlanLoss(-lambda_stl * (rho + plan_term) + lambda_ach * d + lambda_sep * crowding
                     + lambda_park * blocking, rho, d, crowding, blocking)

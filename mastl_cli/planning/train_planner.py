@@ -57,6 +57,9 @@ class PlannerTrainConfig:
     parking_distance: float = 0.0
     lambda_park: float = 10.0
     robustness_target: float | None = 0.45  # robustness counts up to this (a hinge)
+    # the plan's own robustness also counts, up to this second hinge (None: off); see
+    # losses.planner_loss
+    plan_robustness_target: float | None = None
     # what the STL term scores: the waypoints ("plan") or also where a follower reaches them
     # ("reach", see losses.trace_robustness)
     robustness_trace: str = "plan"
@@ -142,7 +145,8 @@ def make_train(env: Env, spec: CompiledSpec, length: int, interval: int,
                             robustness_target=config.robustness_target,
                             trace=config.robustness_trace, goal_radius=config.goal_radius,
                             parking_distance=config.parking_distance,
-                            lambda_park=config.lambda_park * scale)
+                            lambda_park=config.lambda_park * scale,
+                            plan_target=config.plan_robustness_target)
         return loss.total, (loss, waypoints)
 
     def combined_loss(weights, batches, scale):
