@@ -174,4 +174,5 @@ def test_train_option_defaults_are_the_configs_defaults():
             np.atleast_1d(getattr(training, field))), option
     assert options["width"] == network.gnn.width
     assert options["step_scale"] == network.step_scale
+    assert options["graph_radius"] == network.graph_radius
     assert options["planner"] == network.kind

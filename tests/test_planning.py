@@ -82,6 +82,28 @@ def test_gnn_ode_plans_depend_on_the_neighbours():
     assert float(jnp.max(jnp.abs(alone - together))) > 1e-4
 
 
+def test_the_planning_graph_radius_sets_which_agents_a_plan_depends_on():
+    env = get_env("si")
+    params = planning_params(env)
+    state = planning_episode(env, params, 2, seed=0)
+    other_at = lambda x: state._replace(agents=jnp.array([[1.0, 1.0], [x, 1.0]]))
+
+    def first_plan(config, x):
+        weights = init_planner(jax.random.PRNGKey(2), env, config)
+        weights["head"] = jax.tree.map(lambda w: w * 30.0, weights["head"])
+        return plan_waypoints(weights, other_at(x), env, params, config, 4)[0]
+
+    sensing = PlannerConfig(kind="gnn-ode", gnn=TINY)  # R = 0.5 m
+    wide = dataclasses.replace(sensing, graph_radius=2.0)
+    moved = lambda config: float(jnp.max(jnp.abs(first_plan(config, 2.5)
+                                                 - first_plan(config, 2.6))))
+    assert moved(sensing) == 0.0  # 1.5 m away: outside R
+    assert moved(wide) > 1e-4
+    assert float(jnp.max(jnp.abs(first_plan(wide, 3.2) - first_plan(wide, 3.3)))) == 0.0
+    with pytest.raises(MastlError, match="radius"):
+        PlannerConfig(graph_radius=0.0)
+
+
 def test_separation_counts_close_pairs_once():
     plan = jnp.array([[[0.0, 0.0]], [[0.3, 0.0]], [[5.0, 5.0]]])  # 3 agents, T = 0
     # one pair at 0.3 < 0.4: (0.1)^2, averaged over 3 agents and 1 time

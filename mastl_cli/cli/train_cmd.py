@@ -89,6 +89,10 @@ def train_command(
                                          help="Save every K steps."),
     width: int = typer.Option(64, "--width", metavar="W",
                               help="Width of the GNN layers (gnn-ode)."),
+    graph_radius: Optional[float] = typer.Option(
+        None, "--graph-radius", metavar="R",
+        help="Radius of the planning graph that the GNN reads at t = 0 (gnn-ode; default: the "
+             "controller's sensing radius, 0.5)."),
     step_scale: float = typer.Option(
         10.0, "--step-scale", metavar="S",
         help="Largest move between waypoints per axis, s in g_{t+1} = g_t + s tanh(...) "
@@ -129,7 +133,7 @@ def train_command(
         out = resume
     else:
         planner_config = PlannerConfig(kind=planner, gnn=GnnConfig(width=width, layers=2),
-                                       step_scale=step_scale)
+                                       step_scale=step_scale, graph_radius=graph_radius)
         config = PlannerTrainConfig(
             n_agents=n_agents, also_n_agents=tuple(also_n or ()), n_obstacles=obstacles, achievability=achievability,
             lambda_stl=stl_weight,

@@ -21,6 +21,7 @@ and no context: each agent plans blind to the others.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import jax
@@ -43,8 +44,14 @@ class PlannerConfig:
     step_scale: float = 10.0  # s, in metres, as in the paper
     context_dim: int = 16  # width of the GNN context fed to the ODE; 0 = the paper's ODE
     time_input: bool = True
+    # radius of the planning graph (neighbours and LiDAR at t = 0); None: the controller's
+    # sensing radius R. At R = 0.5 m an agent of 8 in the 4 m area sees 0.3 others on average
+    graph_radius: float | None = None
 
     def __post_init__(self):
+        if self.graph_radius is not None and not self.graph_radius > 0:
+            raise MastlError(f"the planning graph's radius must be positive, got "
+                             f"{self.graph_radius}")
         if self.kind not in PLANNERS:
             raise MastlError(f"unknown planner '{self.kind}'; the learned planners are "
                              f"{', '.join(PLANNERS)}")
@@ -89,7 +96,9 @@ def plan_waypoints(weights: dict, state: EnvState, env: Env, params: WorldParams
     n_agents = position.shape[0]
     if config.uses_gnn:
         # at planning time an agent has no goal yet: its goal slot points at itself
-        graph = env.graph(state._replace(goals=position), params)
+        graph_params = params if config.graph_radius is None else dataclasses.replace(
+            params, sensing_radius=config.graph_radius)
+        graph = env.graph(state._replace(goals=position), graph_params)
         features = apply_gnn(weights["gnn"], graph)
         head_in = jnp.concatenate([features, state.agents], axis=-1)
         start = position + config.step_scale * jnp.tanh(
