@@ -121,8 +121,7 @@ def train_command(
             or min(obstacles, separation, parking_distance, parking_weight) < 0 \
             or not min(stl_weight, temperature, step_scale, reach_radius) > 0:
         raise MastlError("--n, --also-n, --checkpoint-every and --width must be >= 1, "
-                         "--obstacles, "
-                         "--separation-weight and the --parking options >= 0, and "
+                         "--obstacles, --separation-weight and the --parking options >= 0, and "
                          "--stl-weight, --temperature, --step-scale and --reach-radius > 0")
     if resume is not None:
         recorded, config = resumed_settings(resume, out, kind=KIND, noun="planner",
@@ -135,8 +134,8 @@ def train_command(
         planner_config = PlannerConfig(kind=planner, gnn=GnnConfig(width=width, layers=2),
                                        step_scale=step_scale, graph_radius=graph_radius)
         config = PlannerTrainConfig(
-            n_agents=n_agents, also_n_agents=tuple(also_n or ()), n_obstacles=obstacles, achievability=achievability,
-            lambda_stl=stl_weight,
+            n_agents=n_agents, also_n_agents=tuple(also_n or ()), n_obstacles=obstacles,
+            achievability=achievability, lambda_stl=stl_weight,
             lambda_sep=separation, separation_distance=separation_distance,
             separation_ramp=separation_ramp, parking_distance=parking_distance,
             lambda_park=parking_weight,
