@@ -57,10 +57,9 @@ def main() -> None:
     reached = np.asarray(rollout.final.reach_step[..., -1] >= 0)
     reach_sat = np.asarray(outcome.robustness) >= 0
     missed = reached & ~reach_sat
-    stuck = np.bincount(np.asarray(rollout.final.target)[~reached],
-                        minlength=spec.plan.length + 1)
     n_waypoints = spec.plan.length + 1
     target = np.asarray(rollout.final.target)
+    stuck = np.bincount(target[~reached], minlength=n_waypoints)
     finished_agents = target >= n_waypoints
     rows = np.arange(target.shape[0])[:, None], np.arange(target.shape[1])[None]
     heading_to = np.asarray(waypoints)[rows + (np.minimum(target, n_waypoints - 1),)]

@@ -115,8 +115,8 @@ def make_train(env: Env, spec: CompiledSpec, length: int, interval: int,
     optimizer = optax.chain(optax.clip_by_global_norm(config.grad_clip),
                             optax.adamw(schedule, weight_decay=1e-4))
     optimizer = optax.apply_if_finite(optimizer, max_consecutive_errors=1_000_000)
-    team_sizes = (config.n_agents, *config.also_n_agents)
-    batch_sizes = [max(1, round(config.batch_size * config.n_agents / n)) for n in team_sizes]
+    agent_counts = (config.n_agents, *config.also_n_agents)
+    batch_sizes = [max(1, round(config.batch_size * config.n_agents / n)) for n in agent_counts]
     plan = jax.vmap(lambda weights, state: plan_waypoints(weights, state, env, params, planner,
                                                           length), in_axes=(None, 0))
 
@@ -155,9 +155,9 @@ def make_train(env: Env, spec: CompiledSpec, length: int, interval: int,
         return sum(total for total, _ in losses) / len(losses), losses[0][1]
 
     def iterate(state: PlannerTrainState) -> tuple[PlannerTrainState, dict]:
-        key, *episode_keys = jax.random.split(state.key, 1 + len(team_sizes))
+        key, *episode_keys = jax.random.split(state.key, 1 + len(agent_counts))
         batches = [jax.vmap(lambda k, n=n: env.reset(k, params, n))(jax.random.split(ek, b))
-                   for n, b, ek in zip(team_sizes, batch_sizes, episode_keys)]
+                   for n, b, ek in zip(agent_counts, batch_sizes, episode_keys)]
         (total, (loss, waypoints)), grads = jax.value_and_grad(combined_loss, has_aux=True)(
             state.weights, batches, crowding_scale(state.iteration))
         updates, opt_state = optimizer.update(grads, state.opt_state, state.weights)
