@@ -19,6 +19,7 @@ recipe() {  # spec -> the flags beyond mastl train's defaults
         cover) echo "--steps 1500 --step-scale 2.5 $REACH" ;;
         branch) echo "--steps 1500 --step-scale 1.0 $REACH" ;;
         # separation fights the spec while the plans still learn to loop: ramp it in late
+        # (seed-sensitive: with --seed 1 or 2 it trained far worse, see bench/RESULTS.md)
         loop) echo "--steps 3000 --separation-ramp 0.5 0.8 --separation-distance 0.3" ;;
         # and every agent ends in D: keep where each parks off the others' way
         signal) echo "--steps 3000 --separation-ramp 0.5 0.8 --separation-distance 0.3 --step-scale 1.0 --parking-distance 0.4" ;;
