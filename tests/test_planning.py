@@ -348,3 +348,5 @@ def test_separation_ramp_starts_at_zero_weight_and_reaches_the_full_weight(spec)
         PlannerTrainConfig(separation_ramp=(0.8, 0.5))
     with pytest.raises(MastlError, match="robustness trace"):
         PlannerTrainConfig(robustness_trace="waypoints")
+    with pytest.raises(MastlError, match="plan robustness target"):
+        PlannerTrainConfig(plan_robustness_target=-0.1)

@@ -82,6 +82,9 @@ class PlannerTrainConfig:
         object.__setattr__(self, "also_n_agents", tuple(self.also_n_agents))
         if any(n < 1 for n in (self.n_agents, *self.also_n_agents)):
             raise MastlError("every agent count to train on must be >= 1")
+        if self.plan_robustness_target is not None and not self.plan_robustness_target > 0:
+            raise MastlError(f"the plan robustness target must be positive, got "
+                             f"{self.plan_robustness_target}")
         start, end = self.separation_ramp
         if not 0 <= start <= end <= 1:
             raise MastlError(f"the separation ramp must satisfy 0 <= start <= end <= 1, got "
