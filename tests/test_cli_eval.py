@@ -112,3 +112,26 @@ def test_cells_shard_over_two_devices_with_equal_results(setup, tmp_path):
                           for r in rows]
     assert strip(read_episodes(tmp_path / "two" / "episodes.csv")) == strip(
         read_episodes(single))
+
+
+def test_yielding_finished_agents_are_recorded_and_resume_refuses_another_setting(setup):
+    root, _ = setup
+    out = root / "yield"
+    base = ["eval", "--env", "si", "--spec", root / "tiny.stl", "--n", "2", "--seeds", "1",
+            "--planner", "gnn-ode", "--planner-root", root / "planners", "--no-plots"]
+    gcbf = ["--controller-checkpoint", root / "controller"]
+    result = invoke(*base, *gcbf, "--finished-agents", "yield", "--out", out)
+    assert result.exit_code == 0, result.output
+    rows = read_episodes(out / "episodes.csv")
+    assert [(r.finished_agents, r.controller) for r in rows] == [("yield", "gcbf+")]
+    before = (out / "episodes.csv").read_text()
+    for other in ([*gcbf, "--finished-agents", "stop"],
+                  ["--controller", "nominal", "--finished-agents", "yield"]):
+        result = invoke(*base, *other, "--out", out, "--resume")
+        assert result.exit_code == 2, result.output
+        assert "holds episodes run with" in result.stderr
+        assert "choose another --out" in result.stderr
+        assert (out / "episodes.csv").read_text() == before
+    result = invoke(*base, *gcbf, "--finished-agents", "sideways", "--out", root / "bad")
+    assert result.exit_code == 2 and "stop, yield" in result.stderr
+    assert not (root / "bad").exists()

@@ -78,6 +78,37 @@ def test_simulate_json_metrics_and_outputs(plan_file, tmp_path):
     assert metadata["mastl"]["spec_sha256"] == json.loads(plan_file.read_text())["spec"]["sha256"]
 
 
+def _motion_after_finishing(run_csv) -> list[float]:
+    """For each agent that finished: how far it moved after the step it finished at."""
+    with run_csv.open() as handle:
+        rows = list(csv.DictReader(handle))
+    moved = []
+    for agent in sorted({row["agent"] for row in rows}):
+        after = np.array([[float(row["x"]), float(row["y"])] for row in rows
+                          if row["agent"] == agent and int(row["waypoint"]) == 16])
+        if len(after):
+            moved.append(float(np.linalg.norm(after - after[0], axis=-1).max()))
+    return moved
+
+
+def test_finished_agents_stop_or_keep_station(plan_file, tmp_path):
+    motion = {}
+    for mode in ("stop", "yield"):
+        run_csv, run_mcap = tmp_path / f"{mode}.csv", tmp_path / f"{mode}.mcap"
+        result = invoke("simulate", plan_file, "--json", "--finished-agents", mode,
+                        "--csv", run_csv, "--mcap", run_mcap, "--every", "100")
+        assert result.exit_code == 0, result.output
+        motion[mode] = _motion_after_finishing(run_csv)
+        with run_mcap.open("rb") as handle:
+            metadata = {r.name: r.metadata for r in make_reader(handle).iter_metadata()}
+        assert metadata["mastl"]["finished_agents"] == mode
+    assert motion["stop"] and max(motion["stop"]) == 0.0
+    # the controller goes on steering a yielding agent to the waypoint it reached within r_goal
+    assert motion["yield"] and max(motion["yield"]) > 0.01
+    result = invoke("simulate", plan_file, "--finished-agents", "park")
+    assert result.exit_code == 2 and "stop, yield" in result.stderr
+
+
 def test_simulate_is_deterministic(plan_file):
     first = invoke("simulate", plan_file, "--json").stdout
     assert first == invoke("simulate", plan_file, "--json").stdout

@@ -202,7 +202,7 @@ def test_episodes_round_trip_exactly(tmp_path):
     assert read_episodes(tmp_path / "episodes.csv") == rows
     lines = (tmp_path / "episodes.csv").read_text().splitlines()
     assert lines[0] == ",".join(EPISODE_COLUMNS)
-    assert lines[2] == "seq,dubins,8,1,gnn-ode,0.30000000000000004,0.875,1.0,0.0,,0,gcbf+"
+    assert lines[2] == "seq,dubins,8,1,gnn-ode,0.30000000000000004,0.875,1.0,0.0,,0,gcbf+,stop"
 
 
 def test_episodes_are_written_in_canonical_order(tmp_path):
@@ -251,17 +251,17 @@ def test_done_keys():
         ("seq", "dubins", 8, "gnn-ode", 3), ("seq", "dubins", 8, "milp", 0)}
 
 
-GOOD_ROW = "seq,dubins,8,0,gnn-ode,0.5,1.0,1.0,1.0,1069.5,0,gcbf+"
+GOOD_ROW = "seq,dubins,8,0,gnn-ode,0.5,1.0,1.0,1.0,1069.5,0,gcbf+,yield"
 
 
 @pytest.mark.parametrize("text, message", [
     ("", r"episodes file .*bad\.csv is empty"),
     ("spec,env,n\n" + GOOD_ROW, r"bad\.csv:1: the header is spec,env,n, not the episodes"),
     (f"{GOOD_ROW}\n", r"bad\.csv:1: the header is seq,dubins"),
-    ("HEADER\n" + GOOD_ROW + "\nseq,dubins,8,1,gnn-ode,fast,1.0,1.0,1.0,,0,gcbf+",
+    ("HEADER\n" + GOOD_ROW + "\nseq,dubins,8,1,gnn-ode,fast,1.0,1.0,1.0,,0,gcbf+,stop",
      r"bad\.csv:3: column planning_time_s holds 'fast', not a number"),
     ("HEADER\n" + GOOD_ROW.replace(",8,", ",8.5,"), r"bad\.csv:2: column n holds '8\.5'"),
-    ("HEADER\n\n" + GOOD_ROW + ",extra", r"bad\.csv:3: the row has 13 cells"),
+    ("HEADER\n\n" + GOOD_ROW + ",extra", r"bad\.csv:3: the row has 14 cells"),
     ("HEADER\n" + GOOD_ROW.replace(",1069.5,", ",nan,"), r"bad\.csv:2: column ttr is nan"),
     ("HEADER\n" + GOOD_ROW.replace("1.0,1.0,1.0", "1.0,87.5,1.0"),
      r"bad\.csv:2: column safety_rate is 87\.5, but a rate is a fraction"),
@@ -281,6 +281,27 @@ def test_blank_lines_are_skipped_and_missing_file_is_a_mastl_error(tmp_path):
     assert [row.ttr for row in read_episodes(path)] == [1069.5]
     with pytest.raises(MastlError, match="does not exist"):
         read_episodes(tmp_path / "missing.csv")
+
+
+def test_files_from_before_the_finished_agents_column_read_as_stop(tmp_path):
+    path = tmp_path / "old.csv"
+    legacy_row = GOOD_ROW.rsplit(",", 1)[0]
+    path.write_text(",".join(EPISODE_COLUMNS[:-1]) + "\n" + legacy_row + "\n")
+    (row,) = read_episodes(path)
+    assert row.finished_agents == "stop" and row.controller == "gcbf+"
+    with pytest.raises(EvalFileError, match="the row has 12 cells, but the header names 13"):
+        path.write_text(",".join(EPISODE_COLUMNS) + "\n" + legacy_row + "\n")
+        read_episodes(path)
+
+
+@pytest.mark.parametrize("other", [dict(controller="cbf-qp"), dict(finished_agents="yield"),
+                                   dict(obstacles=8)])
+def test_a_cell_run_with_two_settings_is_refused(other):
+    rows = [episode(seed=0), episode(seed=1, **other), episode(planner="milp", **other)]
+    with pytest.raises(EvalFileError, match=r"spec=seq env=dubins n=8 planner=gnn-ode were "
+                                            r"run with different settings"):
+        summarize_cells(rows)
+    assert len(summarize_cells(rows[:1] + rows[2:])) == 2  # one setting per cell is fine
 
 
 # ----------------------------------------------------------------------------------- summary

@@ -108,6 +108,55 @@ def test_collision_counts_only_before_finishing():
     assert rollout.final.unsafe[0].tolist() == [False, True]
 
 
+def test_a_stopped_agent_stands_where_it_finished_and_a_yielding_one_keeps_station():
+    env = get_env("si")
+    waypoints = np.array([[[1.0, 1.0], [1.0, 1.0]]])
+    states, wps = episode([[0.2, 1.0]], waypoints, env)
+    runs = {mode: simulate(env, env.params, states, wps, 1, NominalController(env),
+                           config=FollowConfig(horizon_factor=400, finished_agents=mode)).final
+            for mode in ("stop", "yield")}
+    for name in ("reach_step", "reach_position", "unsafe", "target"):
+        assert np.array_equal(getattr(runs["stop"], name), getattr(runs["yield"], name))
+    reached_at = np.asarray(runs["stop"].reach_position[0, 0, -1])
+    assert 0.25 < np.linalg.norm(reached_at - waypoints[0, -1]) < 0.3
+    assert np.allclose(runs["stop"].env.agents[0, 0, :2], reached_at)
+    assert np.linalg.norm(runs["yield"].env.agents[0, 0, :2] - waypoints[0, -1]) < 0.01
+
+
+class Repel:
+    """SI velocities: toward the goal, plus a push away from every agent within 0.3 m."""
+
+    def __hash__(self):
+        return 1
+
+    def __eq__(self, other):
+        return isinstance(other, Repel)
+
+    def __call__(self, weights, state, params):
+        position = state.agents[:, :2]
+        offset = position[:, None] - position[None]
+        distance = jnp.linalg.norm(offset, axis=-1) + jnp.eye(position.shape[0])
+        push = jnp.sum(jnp.where((distance < 0.3)[..., None], offset / distance[..., None],
+                                 0.0), axis=1)
+        return jnp.clip(2.0 * (state.goals - position) + 2.0 * push, -1.0, 1.0)
+
+
+def test_a_yielding_finished_agent_gives_way_and_comes_back():
+    env = get_env("si")
+    # agent 0 finishes on (2, 1); agent 1 then drives past that spot to (3, 1.1)
+    waypoints = np.array([[[2.0, 1.0], [2.0, 1.0]], [[3.0, 1.1], [3.0, 1.1]]])
+    states, wps = episode([[2.0, 1.0], [0.0, 1.1]], waypoints, env)
+    for mode, gives_way in (("stop", False), ("yield", True)):
+        rollout = simulate(env, env.params, states, wps, 20, Repel(), record=True,
+                           config=FollowConfig(horizon_factor=30, finished_agents=mode))
+        away = np.linalg.norm(np.asarray(rollout.records.agents[0, :, 0, :2]) - [2.0, 1.0],
+                              axis=-1)
+        assert rollout.final.target[0].tolist() == [2, 2]
+        assert int(rollout.final.reach_step[0, 0, -1]) == 40  # before agent 1 comes by
+        assert (away.max() > 0.05) == gives_way, mode
+        assert away[-1] < 0.01  # a yielding agent comes back to its last waypoint
+
+
 def test_metrics_count_episode_agent_pairs():
     env = get_env("si")
     spec = parse_spec("plan length = 1, interval = 5\nregion A = box(center=(1, 1), size=1)\n"

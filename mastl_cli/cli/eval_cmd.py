@@ -42,9 +42,17 @@ def eval_command(
     time_limit: float = typer.Option(10.0, "--time-limit", metavar="SECONDS",
                                      help="MILP time limit per agent."),
     threads: int = typer.Option(1, "--threads", metavar="T", help="MILP solver threads."),
+    controller_name: str = typer.Option(
+        "gcbf+", "--controller", metavar="KIND",
+        help="Controller that follows the plans: gcbf+ (the paper's), cbf-qp or nominal."),
     controller_checkpoint: Optional[Path] = typer.Option(
         None, "--controller-checkpoint", metavar="DIR",
         help="GCBF+ controller (default: the one shipped for ENV)."),
+    finished_agents: str = typer.Option(
+        "stop", "--finished-agents", metavar="MODE",
+        help="What an agent does once it has finished its plan: stop (it stands where it "
+             "is) or yield (the controller holds it at its last waypoint, so it gives way "
+             "to the others)."),
     planner_root: Optional[Path] = typer.Option(
         None, "--planner-root", metavar="DIR",
         help="Learned planners from DIR/SPEC/ENV/PLANNER (default: the shipped "
@@ -52,7 +60,7 @@ def eval_command(
     plots: bool = typer.Option(True, "--plots/--no-plots", help="Draw the bar charts."),
 ):
     """Run every combination of spec, N and planner over the same seeds with the GCBF+
-    controller, write DIR/episodes.csv (a row per episode and planner) and DIR/summary.csv
+    controller (or --controller), write DIR/episodes.csv (a row per episode and planner) and DIR/summary.csv
     (mean, median and std per cell), print the comparison beside the paper's published
     numbers, and draw bar charts with error bars.
 
@@ -69,10 +77,13 @@ def eval_command(
     from mastl_cli.dsl import load_spec
     from mastl_cli.envs import get_env
     from mastl_cli.io.eval_csv import (EpisodeRow, done_keys, parse_shard, read_episodes,
-                                       select_shard, summarize_cells, write_episodes,
-                                       write_summary)
+                                       run_settings, select_shard, summarize_cells,
+                                       write_episodes, write_summary)
     from mastl_cli.planning.episodes import planning_params
     from mastl_cli.planning.evaluate import ALL_PLANNERS, evaluate_cell, spec_name
+    from mastl_cli.sim import FollowConfig
+
+    follow = FollowConfig(finished_agents=finished_agents)
 
     env = get_env(env_name)
     specs = [load_spec(path) for path in
@@ -89,12 +100,19 @@ def eval_command(
     if min(n_values) < 1:
         raise MastlError("--n must be at least 1")
     part, parts = parse_shard(shard) if shard else (1, 1)
+    controller, weights, controller_kind = resolve_controller(controller_name, env,
+                                                              controller_checkpoint)
     episodes_path, summary_path = out / "episodes.csv", out / "summary.csv"
     if episodes_path.exists() and not resume:
         raise MastlError(f"{episodes_path} exists; pass --resume to continue it, or choose "
                          "another --out")
     out.mkdir(parents=True, exist_ok=True)
     rows = read_episodes(episodes_path) if resume and episodes_path.exists() else []
+    settings = run_settings(obstacles, controller_kind, finished_agents)
+    earlier = sorted({row.settings for row in rows} - {settings})
+    if earlier:
+        raise MastlError(f"{episodes_path} holds episodes run with {earlier[0]}, not "
+                         f"{settings}; resume with those options or choose another --out")
     done = done_keys(rows)
     jobs = select_shard([(i, n, planner, seed) for i in range(len(specs)) for n in n_values
                          for planner in planners for seed in range(seeds)], part, parts)
@@ -109,8 +127,6 @@ def eval_command(
     params = planning_params(env, obstacles)
     milp_config = MilpConfig(time_limit_s=time_limit, threads=threads,
                              area_size=params.area_size)
-    controller, weights, controller_kind = resolve_controller("gcbf+", env,
-                                                              controller_checkpoint)
     with stop_on_signals() as stop_requested, progress_bar(
             f"eval: {len(jobs)} episodes in {len(cells)} cells") as on_progress:
         finished = 0
@@ -120,10 +136,11 @@ def eval_command(
             checkpoint = (None if planner_root is None
                           else planner_root / names[i] / env.name / planner)
             scores = evaluate_cell(specs[i], env, params, planner, n, cell_seeds, controller,
-                                   weights, checkpoint=checkpoint, milp_config=milp_config)
+                                   weights, checkpoint=checkpoint, milp_config=milp_config,
+                                   follow=follow)
             rows += [EpisodeRow(names[i], env.name, n, s.seed, planner, s.planning_time_s,
                                 s.finish_rate, s.safety_rate, s.success_rate, s.ttr,
-                                obstacles, controller_kind) for s in scores]
+                                obstacles, controller_kind, finished_agents) for s in scores]
             write_episodes(episodes_path, rows)
             finished += len(cell_seeds)
             on_progress(finished, len(jobs))

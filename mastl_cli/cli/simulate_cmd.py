@@ -38,18 +38,28 @@ def simulate_command(
                                        help="Horizon T_h = F * k * T env steps."),
     every: int = typer.Option(1, "--every", metavar="S",
                               help="Write every S-th step to the MCAP file."),
+    finished_agents: str = typer.Option(
+        "stop", "--finished-agents", metavar="MODE",
+        help="What an agent does once it has finished its plan: stop (it stands where it "
+             "is) or yield (the controller holds it at its last waypoint, so it gives way "
+             "to the others)."),
 ):
     """Run a plan with a controller in closed loop and print finish, safety and success rates
     and time-to-reach (ttr), as the paper defines them.
 
     Agents follow their waypoints asynchronously: an agent moves on from waypoint t' once it
-    is within the goal radius of it at a step >= k (t'+1); after its last waypoint it stops.
+    is within the goal radius of it at a step >= k (t'+1); after its last waypoint it stops
+    (or, with --finished-agents yield, keeps station there and gives way).
     """
     from mastl_cli.cli.outputs import check_writable
     from mastl_cli.errors import MastlError
 
     if not goal_radius > 0 or horizon_factor < 1 or every < 1:
         raise MastlError("--goal-radius must be > 0, and --horizon-factor and --every >= 1")
+    from mastl_cli.sim import FollowConfig
+
+    config = FollowConfig(goal_radius=goal_radius, horizon_factor=horizon_factor,
+                          finished_agents=finished_agents)
     for path in (mcap, csv):
         if path is not None:
             check_writable(path)
@@ -64,7 +74,7 @@ def simulate_command(
     from mastl_cli.io.mcap_log import write_run_mcap
     from mastl_cli.io.run_csv import write_run_csv
     from mastl_cli.io.scene import Obstacles, RunLog
-    from mastl_cli.sim import FollowConfig, agent_outcomes, simulate, summarize
+    from mastl_cli.sim import agent_outcomes, simulate, summarize
     from mastl_cli.sim.episode import plan_episode
     from mastl_cli.stl import compile_spec
 
@@ -73,7 +83,6 @@ def simulate_command(
     episode = plan_episode(plan)
     policy, weights, controller = resolve_controller(controller, episode.env, checkpoint, detour)
     batch = jax.tree.map(lambda a: a[None], (episode.start, episode.waypoints))
-    config = FollowConfig(goal_radius=goal_radius, horizon_factor=horizon_factor)
     with progress_bar(f"simulating {plan.n_agents} agents") as on_progress:
         rollout = simulate(episode.env, episode.params, batch[0], batch[1], plan.interval,
                            policy, weights, config, record=mcap is not None or csv is not None,
@@ -99,7 +108,8 @@ def simulate_command(
                          "waypoints_reached": records.target.mean(axis=1)},
                 metadata={"spec": plan.spec_path, "spec_sha256": plan.spec_sha256,
                           "env": plan.env, "seed": str(plan.seed), "planner": plan.planner,
-                          "controller": controller, "mastl_version": __version__})
+                          "controller": controller, "finished_agents": finished_agents,
+                          "mastl_version": __version__})
             write_run_mcap(mcap, log, every=every)
     if as_json:
         print_json({**summary.as_dict(), "agents": [

@@ -23,7 +23,10 @@ from mastl_cli.errors import MastlError, read_user_file
 from mastl_cli.io.atomic import atomic_output
 
 EPISODE_COLUMNS = ("spec", "env", "n", "seed", "planner", "planning_time_s", "finish_rate",
-                   "safety_rate", "success_rate", "ttr", "obstacles", "controller")
+                   "safety_rate", "success_rate", "ttr", "obstacles", "controller",
+                   "finished_agents")
+# files written before finished agents could yield: every agent stopped when it finished
+_LEGACY_COLUMNS = EPISODE_COLUMNS[:-1]
 RATE_COLUMNS = ("finish_rate", "safety_rate", "success_rate")
 
 EpisodeKey = tuple[str, str, int, str, int]  # (spec, env, n, planner, seed)
@@ -56,6 +59,7 @@ class EpisodeRow:
     ttr: float | None  # mean steps to the last waypoint of the successful agents; None if none
     obstacles: int
     controller: str
+    finished_agents: str = "stop"  # mastl_cli.sim.FINISHED_AGENTS
 
     @property
     def key(self) -> EpisodeKey:
@@ -65,9 +69,13 @@ class EpisodeRow:
     def cell(self) -> CellKey:
         return (self.spec, self.env, self.n, self.planner)
 
+    @property
+    def settings(self) -> str:
+        return run_settings(self.obstacles, self.controller, self.finished_agents)
+
 
 _INT_COLUMNS = ("n", "seed", "obstacles")
-_TEXT_COLUMNS = ("spec", "env", "planner", "controller")
+_TEXT_COLUMNS = ("spec", "env", "planner", "controller", "finished_agents")
 
 
 def write_episodes(path: str | Path, rows: Iterable[EpisodeRow]) -> None:
@@ -87,10 +95,11 @@ def read_episodes(path: str | Path) -> list[EpisodeRow]:
         if header is None:
             raise EvalFileError(f"episodes file {path} is empty; its first line must be the "
                                 f"header {','.join(EPISODE_COLUMNS)}")
-        if tuple(header) != EPISODE_COLUMNS:
+        if tuple(header) not in (EPISODE_COLUMNS, _LEGACY_COLUMNS):
             raise EvalFileError(f"{path}:1: the header is {','.join(header)}, not the episodes "
                                 f"header {','.join(EPISODE_COLUMNS)}")
-        return [_parse_episode(path, reader.line_num, cells) for cells in reader if cells]
+        return [_parse_episode(path, reader.line_num, cells, tuple(header))
+                for cells in reader if cells]
     except csv.Error as error:
         raise EvalFileError(f"{path}:{reader.line_num}: not CSV: {error}") from None
 
@@ -119,12 +128,13 @@ def _canonical(sourced_rows: Iterable[tuple[EpisodeRow, str]]) -> list[EpisodeRo
     return [kept[key][0] for key in sorted(kept)]
 
 
-def _parse_episode(path: Path, line: int, cells: list[str]) -> EpisodeRow:
-    if len(cells) != len(EPISODE_COLUMNS):
+def _parse_episode(path: Path, line: int, cells: list[str],
+                   columns: tuple[str, ...]) -> EpisodeRow:
+    if len(cells) != len(columns):
         raise EvalFileError(f"{path}:{line}: the row has {len(cells)} cells, but the header "
-                            f"names {len(EPISODE_COLUMNS)} columns")
+                            f"names {len(columns)} columns")
     values = {}
-    for name, cell in zip(EPISODE_COLUMNS, cells):
+    for name, cell in zip(columns, cells):
         if name in _TEXT_COLUMNS:
             if not cell:
                 raise EvalFileError(f"{path}:{line}: column {name} is empty")
@@ -194,11 +204,25 @@ class CellSummary:
 SUMMARY_COLUMNS = tuple(field.name for field in fields(CellSummary))
 
 
+def run_settings(obstacles: int, controller: str, finished_agents: str) -> str:
+    """What, besides the cell, decides an episode's numbers: the episodes of one cell must
+    agree on it for their mean to mean anything."""
+    return f"obstacles={obstacles} controller={controller} finished_agents={finished_agents}"
+
+
 def summarize_cells(rows: Iterable[EpisodeRow]) -> list[CellSummary]:
-    """One summary per (spec, env, n, planner), sorted by it."""
+    """One summary per (spec, env, n, planner), sorted by it. A cell whose episodes were run
+    with different settings (run_settings) is an EvalFileError."""
     cells: dict[CellKey, list[EpisodeRow]] = {}
     for row in rows:
         cells.setdefault(row.cell, []).append(row)
+    for (spec, env, n, planner), cell_rows in cells.items():
+        settings = sorted({row.settings for row in cell_rows})
+        if len(settings) > 1:
+            raise EvalFileError(f"the episodes of spec={spec} env={env} n={n} "
+                                f"planner={planner} were run with different settings "
+                                f"({'; '.join(settings)}); keep each setting in its own "
+                                "folder")
     return [_summarize(cell, cells[cell]) for cell in sorted(cells)]
 
 

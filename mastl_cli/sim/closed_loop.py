@@ -3,8 +3,11 @@
 The paper's rule (appendix "Planner Details"): agent i heads for waypoint t' and moves on to
 t'+1 once it is within `goal_radius` of waypoint t' at a global step t >= k (t' + 1). Reaching
 waypoint t' records the step and the agent's position. After the last waypoint the agent has
-finished: it stops where it is, stays in the others' graphs, and its own safety no longer
-counts (the paper's evaluation details).
+finished: it stays in the others' graphs and its own safety no longer counts (the paper's
+evaluation details). What it does then is `FollowConfig.finished_agents`:
+- "stop": it stops where it is, an obstacle that the others must steer round;
+- "yield": the controller keeps it at its last waypoint, as GCBF+ keeps an agent at its goal,
+  so it gives way to the others and comes back.
 
 One episode is a fixed-shape lax.scan over steps; `simulate` vmaps it over episodes and runs it
 in equal chunks (one compilation) so that a caller can show progress between chunks.
@@ -24,11 +27,20 @@ from mastl_cli.envs import Env, EnvState, WorldParams, min_agent_distance, min_o
 from mastl_cli.errors import MastlError
 
 
+FINISHED_AGENTS = ("stop", "yield")
+
+
 @dataclass(frozen=True)
 class FollowConfig:
     goal_radius: float = 0.3  # r_goal of the paper
     horizon_factor: int = 5  # T_h = horizon_factor * k * T, as in the paper's evaluation
     chunk: int = 100  # steps per compiled call (progress granularity)
+    finished_agents: str = "stop"  # FINISHED_AGENTS: what a finished agent does
+
+    def __post_init__(self):
+        if self.finished_agents not in FINISHED_AGENTS:
+            raise MastlError(f"finished agents must be one of {', '.join(FINISHED_AGENTS)}; "
+                             f"got {self.finished_agents!r}")
 
     def horizon(self, plan_length: int, interval: int) -> int:
         return self.horizon_factor * interval * plan_length
@@ -65,7 +77,8 @@ def start_following(env_state: EnvState, waypoints: Array) -> FollowerState:
 
 def follow_step(state: FollowerState, waypoints: Array, weights, *, env: Env,
                 params: WorldParams, controller: Callable, interval: int, horizon: int,
-                goal_radius: float) -> tuple[FollowerState, StepRecord]:
+                goal_radius: float, finished_agents: str
+                ) -> tuple[FollowerState, StepRecord]:
     """Book-keeping at the current step (reach, safety), then one controlled env step.
 
     Steps past `horizon` change nothing but the env (so chunks may overrun the horizon).
@@ -95,24 +108,25 @@ def follow_step(state: FollowerState, waypoints: Array, weights, *, env: Env,
     goals = waypoints[rows, jnp.minimum(target, n_waypoints - 1)]
     steering = state.env._replace(goals=goals)
     actions = controller(weights, steering, params)
-    moved = env.step(steering, actions, params).agents
-    # a finished agent stops: it keeps its position and loses its speed
-    stopped = agents.at[:, 2:].set(0.0) if agents.shape[1] > 2 else agents
-    new_agents = jnp.where(finished[:, None], stopped, moved)
+    new_agents = env.step(steering, actions, params).agents
+    if finished_agents == "stop":  # it keeps its position and loses its speed
+        stopped = agents.at[:, 2:].set(0.0) if agents.shape[1] > 2 else agents
+        new_agents = jnp.where(finished[:, None], stopped, new_agents)
     record = StepRecord(agents, state.target, agent_distance, obstacle_distance)
     return FollowerState(steering._replace(agents=new_agents), target, reach_step,
                          reach_position, unsafe, state.step + 1), record
 
 
 @partial(jax.jit, static_argnames=("env", "params", "controller", "interval", "horizon",
-                                   "goal_radius", "steps", "record"))
+                                   "goal_radius", "finished_agents", "steps", "record"))
 def _run_chunk(state, waypoints, weights, *, env, params, controller, interval, horizon,
-               goal_radius, steps, record):
+               goal_radius, finished_agents, steps, record):
     def one_episode(episode_state, episode_waypoints):
         def body(carry, _):
             carry, out = follow_step(carry, episode_waypoints, weights, env=env, params=params,
                                      controller=controller, interval=interval,
-                                     horizon=horizon, goal_radius=goal_radius)
+                                     horizon=horizon, goal_radius=goal_radius,
+                                     finished_agents=finished_agents)
             return carry, (out if record else None)
 
         return jax.lax.scan(body, episode_state, None, length=steps)
@@ -149,7 +163,8 @@ def simulate(env: Env, params: WorldParams, env_states: EnvState, waypoints: Arr
     while done < total:
         state, out = _run_chunk(state, waypoints, weights, env=env, params=params,
                                 controller=controller, interval=interval, horizon=horizon,
-                                goal_radius=config.goal_radius, steps=config.chunk,
+                                goal_radius=config.goal_radius,
+                                finished_agents=config.finished_agents, steps=config.chunk,
                                 record=record)
         if record:
             chunks.append(out)
