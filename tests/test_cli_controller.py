@@ -36,6 +36,7 @@ def test_checkpoint_files_and_metadata(checkpoint):
 
 def test_eval_controller_json_keys(checkpoint):
     for extra in (["--controller-checkpoint", checkpoint], ["--controller", "nominal"],
+                  ["--controller", "gcbf+qp", "--controller-checkpoint", checkpoint],
                   ["--controller", "cbf-qp"]):
         result = invoke("eval-controller", "--env", "si", "--n", "4", "--seeds", "2",
                         "--max-steps", "40", "--json", *extra)
@@ -62,7 +63,10 @@ def test_simulate_with_the_learned_controller(checkpoint, tmp_path):
 
     plan = tmp_path / "plan.json"
     plan.write_text(plan_to_json(make_plan("si", n=2, length=3)))
-    result = invoke("simulate", plan, "--json", "--controller", "gcbf+",
-                    "--controller-checkpoint", checkpoint)
-    assert result.exit_code == 0, result.output
-    assert json.loads(result.stdout)["pairs"] == 2
+    outputs = {}
+    for kind in ("gcbf+", "gcbf+qp"):
+        result = invoke("simulate", plan, "--json", "--controller", kind,
+                        "--controller-checkpoint", checkpoint)
+        assert result.exit_code == 0, result.output
+        outputs[kind] = json.loads(result.stdout)
+        assert outputs[kind]["pairs"] == 2

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from mastl_cli.control.checkpoints import load_gcbf
-from mastl_cli.control.gcbf import (GcbfConfig, gcbf_loss, init_weights, safe_labels,
-                                    unsafe_agents)
+from mastl_cli.control.gcbf import (GcbfConfig, GcbfController, GcbfQpController, cbf_values,
+                                    gcbf_loss, init_weights, own_barrier_condition,
+                                    safe_labels, unsafe_agents)
 from mastl_cli.control.train_gcbf import TrainConfig, make_train, run_training
 from mastl_cli.envs import EnvState, Obstacles, get_env
 from mastl_cli.io.checkpoint import CheckpointError
@@ -122,3 +123,53 @@ def test_checkpoint_for_another_env_or_config_is_refused(tmp_path):
     with pytest.raises(CheckpointError):
         run_training(env, TINY, dataclasses.replace(TINY_TRAIN, batch_size=2), tmp_path / "si",
                      resume=True)
+
+
+def _crowded_dubins(n_agents=6, seed=4):
+    env = get_env("dubins")
+    params = dataclasses.replace(env.params, n_obstacles=2)
+    state = env.reset(jax.random.PRNGKey(seed), params, n_agents)
+    # pack the agents into a 1 m square, moving, so that they are each other's neighbours
+    rng = np.random.default_rng(seed)
+    agents = state.agents.at[:, :2].set(jnp.asarray(rng.uniform(1.0, 2.0, (n_agents, 2)),
+                                                    jnp.float32))
+    return env, params, state._replace(agents=agents.at[:, 3].set(0.5))
+
+
+def test_own_barrier_condition_is_the_jacobian_diagonal():
+    env, params, state = _crowded_dubins()
+    weights = init_weights(jax.random.PRNGKey(1), env, TINY)
+    actions = jnp.asarray(np.random.default_rng(0).uniform(-0.5, 0.5, (6, 2)), jnp.float32)
+    gain, offset = own_barrier_condition(weights["cbf"], state, actions, env, params, 0.7)
+
+    def h_next(step_actions):  # every agent moves: the full graph, nothing frozen
+        return cbf_values(weights["cbf"], env.graph(env.step(state, step_actions, params),
+                                                    params))
+
+    jacobian = jax.jacrev(h_next)(actions)  # [N out, N in, A]
+    assert np.abs(np.asarray(jacobian)).max() > 1e-4  # the test sees a non-trivial CBF
+    np.testing.assert_allclose(gain, jacobian[np.arange(6), np.arange(6)] / params.dt,
+                               rtol=1e-4, atol=1e-6)
+    h = cbf_values(weights["cbf"], env.graph(state, params))
+    condition = (h_next(actions) - h) / params.dt + 0.7 * h
+    np.testing.assert_allclose(jnp.sum(gain * actions, -1) + offset, condition, rtol=1e-4,
+                               atol=1e-5)
+
+
+def test_gcbf_qp_moves_only_the_actions_that_break_the_learned_condition():
+    env, params, state = _crowded_dubins()
+    weights = init_weights(jax.random.PRNGKey(2), env, TINY)
+    policy = GcbfController(env)(weights, state, params)
+    controller = GcbfQpController(env, alpha=1.0, slack_weight=1e3)
+    actions = controller(weights, state, params)
+    gain, offset = own_barrier_condition(weights["cbf"], state, policy, env, params, 1.0)
+    limit = np.asarray(env.action_limit(params))
+    for i in range(6):  # each agent's projection by hand
+        g, u, b = np.asarray(gain[i], np.float64), np.asarray(policy[i], np.float64), \
+            float(offset[i])
+        violation = max(-(g @ u + b), 0.0)
+        expected = np.clip(u + violation / (g @ g + 1e-3) * g, -limit, limit)
+        np.testing.assert_allclose(actions[i], expected, rtol=1e-4, atol=1e-5)
+        if violation == 0.0:
+            assert np.array_equal(actions[i], policy[i])
+    assert not np.allclose(actions, policy)  # this untrained CBF does object somewhere

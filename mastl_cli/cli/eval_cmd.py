@@ -44,7 +44,8 @@ def eval_command(
     threads: int = typer.Option(1, "--threads", metavar="T", help="MILP solver threads."),
     controller_name: str = typer.Option(
         "gcbf+", "--controller", metavar="KIND",
-        help="Controller that follows the plans: gcbf+ (the paper's), cbf-qp or nominal."),
+        help="Controller that follows the plans: gcbf+ (the paper's), gcbf+qp (its policy "
+             "filtered by its learned CBF), cbf-qp or nominal."),
     controller_checkpoint: Optional[Path] = typer.Option(
         None, "--controller-checkpoint", metavar="DIR",
         help="GCBF+ controller (default: the one shipped for ENV)."),

@@ -30,7 +30,8 @@ def eval_controller_command(
                                   help="Steps per episode."),
     controller: Optional[str] = typer.Option(
         None, "--controller", metavar="KIND",
-        help="gcbf+ (default where a checkpoint exists), cbf-qp or nominal."),
+        help="gcbf+ (default where a checkpoint exists), gcbf+qp (its policy filtered by its "
+             "learned CBF), cbf-qp or nominal."),
     checkpoint: Optional[Path] = typer.Option(None, "--controller-checkpoint", metavar="DIR",
                                               help="A GCBF+ checkpoint directory."),
     detour: Optional[bool] = typer.Option(

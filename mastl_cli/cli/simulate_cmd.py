@@ -19,7 +19,7 @@ def simulate_command(
     controller: Optional[str] = typer.Option(
         None, "--controller", metavar="KIND",
         help="Controller that follows the waypoints: gcbf+ (default where a checkpoint "
-             "exists), cbf-qp or nominal."),
+             "exists), gcbf+qp (its policy filtered by its learned CBF), cbf-qp or nominal."),
     checkpoint: Optional[Path] = typer.Option(None, "--controller-checkpoint", metavar="DIR",
                                               help="A GCBF+ checkpoint directory."),
     detour: Optional[bool] = typer.Option(

@@ -1,7 +1,8 @@
 """Controllers: hashable callables (weights, state, params) -> actions.
 
 Kinds: nominal (each env's u_ref, blind to others), cbf-qp (hand-designed pairwise CBF-QP),
-gcbf+ (learned; weights from a checkpoint directory). The two safe kinds can be wrapped in
+gcbf+ (learned; weights from a checkpoint directory), gcbf+qp (the same weights, the policy's
+action filtered at run time by the learned CBF's own condition). The two safe kinds can be wrapped in
 `Detouring` (control.detour): it turns a stalled agent whose straight path is blocked by an
 obstacle along the obstacle's boundary. By default only the car is: it cannot sidestep, and
 the detour lifted its goal-reaching success from 0.89 to 0.93 (GCBF+, N = 8, seeds 100-199),
@@ -15,7 +16,8 @@ from mastl_cli.control.nominal import NominalController
 from mastl_cli.envs import Env
 from mastl_cli.errors import MastlError
 
-CONTROLLERS = ("nominal", "cbf-qp", "gcbf+")
+CONTROLLERS = ("nominal", "cbf-qp", "gcbf+", "gcbf+qp")
+LEARNED = ("gcbf+", "gcbf+qp")
 DETOUR_BY_DEFAULT = frozenset({"dubins"})
 
 
@@ -56,16 +58,17 @@ def resolve_controller(kind: str | None, env: Env, checkpoint: Path | None = Non
     shipped = shipped_controller_dir(env.name)
     if kind is None:
         kind = "gcbf+" if checkpoint is not None or training_finished(shipped) else "nominal"
-    if kind != "gcbf+":
+    if kind not in LEARNED:
         if checkpoint is not None:
-            raise MastlError(f"--controller-checkpoint is for gcbf+, not {kind}")
+            raise MastlError(f"--controller-checkpoint is for {' and '.join(LEARNED)}, not "
+                             f"{kind}")
         return (*get_controller(kind, env, detour), kind)
     directory = checkpoint or shipped
     if checkpoint is None and not (shipped / "metadata.json").is_file():
         raise MastlError(f"no GCBF+ controller is shipped for env '{env.name}' (looked in "
                          f"{shipped}); train one with mastl train-controller --env {env.name} "
                          "or pass --controller-checkpoint DIR")
-    controller, weights, _ = load_gcbf(directory, env)
+    controller, weights, _ = load_gcbf(directory, env, with_qp=kind == "gcbf+qp")
     return _with_detour(controller, env, detour), weights, kind
 
 

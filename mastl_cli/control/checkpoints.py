@@ -7,7 +7,7 @@ from pathlib import Path
 
 import jax
 
-from mastl_cli.control.gcbf import GcbfConfig, GcbfController, init_weights
+from mastl_cli.control.gcbf import GcbfConfig, GcbfController, GcbfQpController, init_weights
 from mastl_cli.envs import Env
 from mastl_cli.io.checkpoint import load_checkpoint, read_metadata
 from mastl_cli.nn.gnn import GnnConfig
@@ -38,8 +38,10 @@ def config_from_metadata(network: dict) -> GcbfConfig:
     return GcbfConfig(**{**network, "gnn": GnnConfig(**network["gnn"])})
 
 
-def load_gcbf(directory: str | Path, env: Env) -> tuple[GcbfController, dict, dict]:
-    """(controller, weights, metadata) of a GCBF+ checkpoint trained for `env`."""
+def load_gcbf(directory: str | Path, env: Env, with_qp: bool = False
+              ) -> tuple[GcbfController | GcbfQpController, dict, dict]:
+    """(controller, weights, metadata) of a GCBF+ checkpoint trained for `env`; with_qp: the
+    policy filtered by its learned CBF (GcbfQpController), with the checkpoint's alpha."""
     recorded = read_metadata(directory)
     # the template needs the network sizes; a checkpoint of another kind is refused below
     template = None
@@ -48,4 +50,7 @@ def load_gcbf(directory: str | Path, env: Env) -> tuple[GcbfController, dict, di
                                 config_from_metadata(recorded["network"]))
     weights, metadata = load_checkpoint(directory, kind=KIND, expect={"env": env.name},
                                         template=template, option="--controller-checkpoint")
+    if with_qp:
+        config = config_from_metadata(metadata["network"])
+        return GcbfQpController(env, config.alpha, config.qp_slack_weight), weights, metadata
     return GcbfController(env), weights, metadata

@@ -89,6 +89,49 @@ class GcbfController:
         return gcbf_actions(weights, state, self.env.graph(state, params), self.env, params)
 
 
+def own_barrier_condition(cbf_weights: dict, state: EnvState, actions: Array, env: Env,
+                          params: WorldParams, alpha: float) -> tuple[Array, Array]:
+    """The learned CBF condition h_dot + alpha h >= 0 of each agent, linearised in its own
+    action at `actions`: (gain [N, A], offset [N]) with condition ~ gain . u + offset.
+
+    h_dot is the one-step difference along env.step, as in training. The neighbours' next
+    states are held fixed (frozen_neighbours), so one backward pass gives every agent's
+    derivative in its own action; for a one-layer GNN that is the Jacobian's diagonal exactly.
+    """
+    h = cbf_values(cbf_weights, env.graph(state, params))
+
+    def h_after(step_actions):
+        return cbf_values(cbf_weights, env.graph(env.step(state, step_actions, params), params,
+                                                 frozen_neighbours=True))
+
+    h_next, pullback = jax.vjp(h_after, actions)
+    (gain,) = pullback(jnp.ones_like(h_next))
+    gain = gain / params.dt
+    offset = (h_next - h) / params.dt + alpha * h - jnp.sum(gain * actions, axis=-1)
+    return gain, offset
+
+
+@dataclass(frozen=True)
+class GcbfQpController:
+    """GCBF+ with its learned CBF as a run-time filter: the policy's action, moved the least
+    that makes each agent's linearised learned condition hold (project_one_halfspace, with a
+    slack where the action box does not allow it). Same weights as gcbf+."""
+
+    env: Env
+    alpha: float
+    slack_weight: float
+    name: str = "gcbf+qp"
+
+    def __call__(self, weights, state: EnvState, params: WorldParams) -> Array:
+        policy_actions = gcbf_actions(weights, state, self.env.graph(state, params), self.env,
+                                      params)
+        gain, offset = own_barrier_condition(weights["cbf"], state, policy_actions, self.env,
+                                             params, self.alpha)
+        limit = self.env.action_limit(params)
+        return project_one_halfspace(policy_actions, gain, offset, self.slack_weight, -limit,
+                                     limit)
+
+
 def _closing_in(offset: Array, closing_velocity: Array, radius: float, reach: float) -> Array:
     """Within `reach` and moving so that the straight line passes within `radius`."""
     distance_sq = jnp.sum(offset**2, axis=-1)

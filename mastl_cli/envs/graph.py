@@ -58,11 +58,15 @@ class Graph(NamedTuple):
 
 
 def build_graph(state: EnvState, params: WorldParams,
-                edge_embedding: Callable[[Array], Array]) -> Graph:
+                edge_embedding: Callable[[Array], Array],
+                frozen_neighbours: bool = False) -> Graph:
     """Graph of `state`; edge features are differences of `edge_embedding(agents)` rows [N, E].
 
     Goals and LiDAR hits are static points: their embedding is [x, y, 0, ...], i.e. the state of
-    a node at that position with zero velocity.
+    a node at that position with zero velocity. With `frozen_neighbours` the senders'
+    embeddings are constants to autodiff, so every agent's edges vary with its own state only:
+    one backward pass through a one-layer GNN then gives each agent's derivative of its own
+    output (the diagonal blocks of the Jacobian) instead of N passes.
     """
     agents = state.agents
     n_agents = agents.shape[0]
@@ -72,7 +76,8 @@ def build_graph(state: EnvState, params: WorldParams,
     edge_dim = receiver.shape[1]
     neighbours = nearest_neighbours(positions, params.sensing_radius, n_neighbours,
                                     params.area_size)
-    neighbour_features = receiver[neighbours.indices] - receiver[:, None, :]
+    senders = jax.lax.stop_gradient(receiver) if frozen_neighbours else receiver
+    neighbour_features = senders[neighbours.indices] - receiver[:, None, :]
 
     goal_features = _static_point_embedding(state.goals, edge_dim) - receiver
 

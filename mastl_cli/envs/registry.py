@@ -45,8 +45,9 @@ class Env:
         """Nominal goal-reaching actions [N, A], within the action limits."""
         return self.reference_controller(state.agents, state.goals, params)
 
-    def graph(self, state: EnvState, params: WorldParams) -> Graph:
-        return build_graph(state, params, self.edge_embedding)
+    def graph(self, state: EnvState, params: WorldParams,
+              frozen_neighbours: bool = False) -> Graph:
+        return build_graph(state, params, self.edge_embedding, frozen_neighbours)
 
 
 def _env(name: str, module, params: WorldParams) -> Env:
