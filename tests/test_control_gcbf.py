@@ -146,7 +146,7 @@ def test_own_barrier_condition_is_the_jacobian_diagonal():
         return cbf_values(weights["cbf"], env.graph(env.step(state, step_actions, params),
                                                     params))
 
-    jacobian = jax.jacrev(h_next)(actions)  # [N out, N in, A]
+    jacobian = jax.jit(jax.jacrev(h_next))(actions)  # [N out, N in, A]
     assert np.abs(np.asarray(jacobian)).max() > 1e-4  # the test sees a non-trivial CBF
     np.testing.assert_allclose(gain, jacobian[np.arange(6), np.arange(6)] / params.dt,
                                rtol=1e-4, atol=1e-6)
