@@ -61,9 +61,9 @@ def eval_command(
     plots: bool = typer.Option(True, "--plots/--no-plots", help="Draw the bar charts."),
 ):
     """Run every combination of spec, N and planner over the same seeds with the GCBF+
-    controller (or --controller), write DIR/episodes.csv (a row per episode and planner) and DIR/summary.csv
-    (mean, median and std per cell), print the comparison beside the paper's published
-    numbers, and draw bar charts with error bars.
+    controller (or --controller), write DIR/episodes.csv (a row per episode and planner) and
+    DIR/summary.csv (mean, median and std per cell), print the comparison beside the paper's
+    published numbers, and draw bar charts with error bars.
 
     Planning time: learned planners warm (block_until_ready), the MILP as the sum of its
     cold per-agent solves. Ctrl-C keeps the finished cells; --resume skips the rows already

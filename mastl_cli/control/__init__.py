@@ -2,8 +2,8 @@
 
 Kinds: nominal (each env's u_ref, blind to others), cbf-qp (hand-designed pairwise CBF-QP),
 gcbf+ (learned; weights from a checkpoint directory), gcbf+qp (the same weights, the policy's
-action filtered at run time by the learned CBF's own condition). The two safe kinds can be wrapped in
-`Detouring` (control.detour): it turns a stalled agent whose straight path is blocked by an
+action filtered at run time by the learned CBF's own condition). The safe kinds can be wrapped
+in `Detouring` (control.detour): it turns a stalled agent whose straight path is blocked by an
 obstacle along the obstacle's boundary. By default only the car is: it cannot sidestep, and
 the detour lifted its goal-reaching success from 0.89 to 0.93 (GCBF+, N = 8, seeds 100-199),
 while the double integrator slides past obstacles by itself and lost with it (0.93 to 0.89).
