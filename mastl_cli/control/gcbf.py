@@ -90,15 +90,17 @@ class GcbfController:
 
 
 def own_barrier_condition(cbf_weights: dict, state: EnvState, actions: Array, env: Env,
-                          params: WorldParams, alpha: float) -> tuple[Array, Array]:
+                          params: WorldParams, alpha: float, graph: Graph | None = None
+                          ) -> tuple[Array, Array]:
     """The learned CBF condition h_dot + alpha h >= 0 of each agent, linearised in its own
     action at `actions`: (gain [N, A], offset [N]) with condition ~ gain . u + offset.
 
     h_dot is the one-step difference along env.step, as in training. The neighbours' next
     states are held fixed (frozen_neighbours), so one backward pass gives every agent's
     derivative in its own action; for a one-layer GNN that is the Jacobian's diagonal exactly.
+    `graph`: env.graph(state, params), where the caller has it already.
     """
-    h = cbf_values(cbf_weights, env.graph(state, params))
+    h = cbf_values(cbf_weights, env.graph(state, params) if graph is None else graph)
 
     def h_after(step_actions):
         return cbf_values(cbf_weights, env.graph(env.step(state, step_actions, params), params,
@@ -123,10 +125,10 @@ class GcbfQpController:
     name: str = "gcbf+qp"
 
     def __call__(self, weights, state: EnvState, params: WorldParams) -> Array:
-        policy_actions = gcbf_actions(weights, state, self.env.graph(state, params), self.env,
-                                      params)
+        graph = self.env.graph(state, params)
+        policy_actions = gcbf_actions(weights, state, graph, self.env, params)
         gain, offset = own_barrier_condition(weights["cbf"], state, policy_actions, self.env,
-                                             params, self.alpha)
+                                             params, self.alpha, graph)
         limit = self.env.action_limit(params)
         return project_one_halfspace(policy_actions, gain, offset, self.slack_weight, -limit,
                                      limit)
