@@ -67,8 +67,8 @@ def _page(title: str, command, ctx, see_also: list[str]) -> str:
         lines.append(".SH COMMANDS")
         for name in sorted(command.list_commands(ctx)):
             sub = command.get_command(ctx, name)
-            lines += [".TP", f".B {_roff(name)}",
-                      _roff(sub.get_short_help_str(limit=200)) + f" See \\fBmastl\\-{_roff(name)}\\fR(1)."]
+            see = f" See \\fBmastl\\-{_roff(name)}\\fR(1)."
+            lines += [".TP", f".B {_roff(name)}", _roff(sub.get_short_help_str(limit=200)) + see]
     options = _option_lines(command, ctx)
     if options:
         lines += [".SH OPTIONS", *options]

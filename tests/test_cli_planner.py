@@ -15,7 +15,6 @@ from mastl_cli.io.checkpoint import load_checkpoint
 from mastl_cli.nn.gnn import GnnConfig
 from mastl_cli.planning.planner import PlannerConfig
 from mastl_cli.planning.train_planner import PlannerTrainConfig, run_planner_training
-
 from tests.test_planning import TINY_SPEC
 
 runner = CliRunner()

@@ -8,9 +8,17 @@ import numpy as np
 import pytest
 
 from mastl_cli.control.checkpoints import load_gcbf
-from mastl_cli.control.gcbf import (GcbfConfig, GcbfController, GcbfQpController, cbf_values,
-                                    gcbf_loss, init_weights, own_barrier_condition,
-                                    safe_labels, unsafe_agents)
+from mastl_cli.control.gcbf import (
+    GcbfConfig,
+    GcbfController,
+    GcbfQpController,
+    cbf_values,
+    gcbf_loss,
+    init_weights,
+    own_barrier_condition,
+    safe_labels,
+    unsafe_agents,
+)
 from mastl_cli.control.train_gcbf import TrainConfig, make_train, run_training
 from mastl_cli.envs import EnvState, Obstacles, get_env
 from mastl_cli.io.checkpoint import CheckpointError

@@ -7,9 +7,17 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mastl_cli.envs import (EnvState, Obstacles, SingleIntegratorParams, is_unsafe, lidar_scan,
-                            min_agent_distance, min_obstacle_distance, sample_obstacles,
-                            signed_distance_to_obstacles)
+from mastl_cli.envs import (
+    EnvState,
+    Obstacles,
+    SingleIntegratorParams,
+    is_unsafe,
+    lidar_scan,
+    min_agent_distance,
+    min_obstacle_distance,
+    sample_obstacles,
+    signed_distance_to_obstacles,
+)
 
 
 def numpy_corners(center, half_size, angle):

@@ -8,11 +8,19 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mastl_cli.envs import (EnvState, Obstacles, SingleIntegratorParams, is_unsafe,
-                            min_agent_distance)
+from mastl_cli.envs import (
+    EnvState,
+    Obstacles,
+    SingleIntegratorParams,
+    is_unsafe,
+    min_agent_distance,
+)
 from mastl_cli.envs import neighbours as neighbours_module
-from mastl_cli.envs.neighbours import (nearest_neighbours, nearest_neighbours_cell_list,
-                                       nearest_neighbours_dense)
+from mastl_cli.envs.neighbours import (
+    nearest_neighbours,
+    nearest_neighbours_cell_list,
+    nearest_neighbours_dense,
+)
 
 RADIUS, K = 0.5, 8
 

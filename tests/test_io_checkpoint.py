@@ -14,8 +14,13 @@ import pytest
 
 from mastl_cli.errors import MastlError
 from mastl_cli.io import checkpoint as ckpt
-from mastl_cli.io.checkpoint import (CheckpointError, load_checkpoint, load_train_state,
-                                     restore_like, save_checkpoint)
+from mastl_cli.io.checkpoint import (
+    CheckpointError,
+    load_checkpoint,
+    load_train_state,
+    restore_like,
+    save_checkpoint,
+)
 
 KIND = "controller/gcbf+"
 NETWORK = {"hidden": [8, 8], "gnn_layers": 1}

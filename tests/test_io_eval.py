@@ -17,13 +17,30 @@ import numpy as np
 import pytest
 
 from mastl_cli.errors import MastlError
-from mastl_cli.io.eval_csv import (EPISODE_COLUMNS, SUMMARY_COLUMNS, CellSummary, EpisodeRow,
-                                   EvalFileError, ShardError, done_keys, merge_episode_files,
-                                   parse_shard, read_episodes, select_shard, shard_of,
-                                   summarize_cells, write_episodes, write_summary)
+from mastl_cli.io.eval_csv import (
+    EPISODE_COLUMNS,
+    SUMMARY_COLUMNS,
+    CellSummary,
+    EpisodeRow,
+    EvalFileError,
+    ShardError,
+    done_keys,
+    merge_episode_files,
+    parse_shard,
+    read_episodes,
+    select_shard,
+    shard_of,
+    summarize_cells,
+    write_episodes,
+    write_summary,
+)
 from mastl_cli.io.eval_plots import PLOT_METRICS, plot_summary
-from mastl_cli.io.paper_tables import (PAPER_NOT_REPRODUCED, TABLE_PRECEDENCE, PaperValue,
-                                       load_paper_results)
+from mastl_cli.io.paper_tables import (
+    PAPER_NOT_REPRODUCED,
+    TABLE_PRECEDENCE,
+    PaperValue,
+    load_paper_results,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER_TEX = REPO.parent / "shared" / "paper" / "mastl-paper.tex"

@@ -15,7 +15,7 @@ from mcap.writer import Writer
 from mastl_cli.dsl.spec import Ball, Box, Diamond
 from mastl_cli.errors import InputFileError
 from mastl_cli.io import mcap_log
-from mastl_cli.io.mcap_log import (MAX_TRAIL_POINTS, read_run_mcap, write_run_mcap)
+from mastl_cli.io.mcap_log import MAX_TRAIL_POINTS, read_run_mcap, write_run_mcap
 from mastl_cli.io.scene import Obstacles, RunLog
 
 FOXGLOVE_SCHEMAS = Path(__file__).resolve().parents[1].parent / "shared" / "foxglove-schemas"

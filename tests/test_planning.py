@@ -13,8 +13,14 @@ from mastl_cli.envs import get_env
 from mastl_cli.errors import MastlError
 from mastl_cli.nn.gnn import GnnConfig
 from mastl_cli.planning.episodes import planning_episode, planning_episodes, planning_params
-from mastl_cli.planning.losses import (achievability, entry_points, parking, planner_loss,
-                                      separation, trace_robustness)
+from mastl_cli.planning.losses import (
+    achievability,
+    entry_points,
+    parking,
+    planner_loss,
+    separation,
+    trace_robustness,
+)
 from mastl_cli.planning.planner import PlannerConfig, init_planner, plan_waypoints
 from mastl_cli.planning.train_planner import PlannerTrainConfig, make_train
 from mastl_cli.sim import FollowConfig, simulate

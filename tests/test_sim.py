@@ -5,7 +5,6 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from mastl_cli.control import NominalController
 from mastl_cli.dsl import parse_spec

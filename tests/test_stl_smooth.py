@@ -183,8 +183,9 @@ def test_paper_specs_converge_and_match_finite_differences(x64, path):
     smooth robustnesses and the logsumexp directional derivative (forward mode): convergence on
     random traces of length plan.length + 1, and derivatives against central differences.
 
-    Softmax derivatives and reverse mode (logsumexp) are checked on seq.stl only: compiling those for every spec takes over a minute on a 2-core CPU. The
-    random formulas above check reverse mode on every operator with both smooth operators.
+    Softmax derivatives and reverse mode (logsumexp) are checked on seq.stl only: compiling
+    those for every spec takes over a minute on a 2-core CPU. The random formulas above check
+    reverse mode on every operator with both smooth operators.
     """
     spec = parse_spec(path.read_text(), str(path))
     compiled = compile_spec(spec)

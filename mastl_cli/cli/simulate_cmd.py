@@ -67,11 +67,11 @@ def simulate_command(
     import jax
     import numpy as np
 
+    from mastl_cli import __version__
     from mastl_cli.control import resolve_controller
     from mastl_cli.dsl import parse_spec
-    from mastl_cli.io.plan_json import read_plan
-    from mastl_cli import __version__
     from mastl_cli.io.mcap_log import write_run_mcap
+    from mastl_cli.io.plan_json import read_plan
     from mastl_cli.io.run_csv import write_run_csv
     from mastl_cli.io.scene import Obstacles, RunLog
     from mastl_cli.sim import agent_outcomes, simulate, summarize

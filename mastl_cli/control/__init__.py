@@ -52,8 +52,7 @@ def resolve_controller(kind: str | None, env: Env, checkpoint: Path | None = Non
     nominal. detour None: the env's default (detour_default). The nominal controller is never
     detoured: it is the baseline blind to everything.
     """
-    from mastl_cli.control.checkpoints import load_gcbf, shipped_controller_dir, \
-        training_finished
+    from mastl_cli.control.checkpoints import load_gcbf, shipped_controller_dir, training_finished
 
     shipped = shipped_controller_dir(env.name)
     if kind is None:

@@ -28,7 +28,6 @@ from mastl_cli.envs import EnvState, WorldParams
 from mastl_cli.envs.geometry import safe_norm
 from mastl_cli.envs.obstacles import signed_distance_to_obstacles
 
-
 _SAMPLING_SLACK = 0.01  # metres: a path along a wall samples it at slightly varying distances
 
 

@@ -19,12 +19,22 @@ import jax.numpy as jnp
 import optax
 from jax import Array
 
-from mastl_cli.control.gcbf import (GcbfConfig, gcbf_actions, gcbf_loss, init_weights,
-                                    unsafe_agents, safe_labels)
 from mastl_cli.control.checkpoints import KIND, network_metadata
+from mastl_cli.control.gcbf import (
+    GcbfConfig,
+    gcbf_actions,
+    gcbf_loss,
+    init_weights,
+    safe_labels,
+    unsafe_agents,
+)
 from mastl_cli.envs import Env, EnvState, WorldParams
-from mastl_cli.io.checkpoint import (CheckpointError, load_checkpoint, load_train_state,
-                                     save_checkpoint)
+from mastl_cli.io.checkpoint import (
+    CheckpointError,
+    load_checkpoint,
+    load_train_state,
+    save_checkpoint,
+)
 from mastl_cli.io.training_loop import run_resumable
 
 

@@ -50,7 +50,7 @@ class _Checker:
                 if not math.isfinite(value):
                     raise self.error("number too large", node.span)
                 return value
-            case ast.Name(name=name):
+            case ast.Name():
                 return self.name(node, scope)
             case ast.Bool(value=value):
                 return s.Constant(value, node.span)

@@ -12,11 +12,10 @@ from pathlib import Path
 import jax
 
 from mastl_cli.dsl.spec import Spec
-from mastl_cli.envs import Env
+from mastl_cli.envs import Env, WorldParams
+from mastl_cli.errors import MastlError
 from mastl_cli.io.checkpoint import CheckpointError, load_checkpoint, read_metadata
 from mastl_cli.nn.gnn import GnnConfig
-from mastl_cli.envs import WorldParams
-from mastl_cli.errors import MastlError
 from mastl_cli.planning.planner import PlannerConfig, init_planner, plan_waypoints
 
 KIND = "planner"

@@ -20,8 +20,12 @@ from jax import Array
 from mastl_cli.dsl.spec import Spec
 from mastl_cli.envs import Env, WorldParams
 from mastl_cli.errors import MastlError
-from mastl_cli.io.checkpoint import (CheckpointError, load_checkpoint, load_train_state,
-                                     save_checkpoint)
+from mastl_cli.io.checkpoint import (
+    CheckpointError,
+    load_checkpoint,
+    load_train_state,
+    save_checkpoint,
+)
 from mastl_cli.io.training_loop import run_resumable
 from mastl_cli.planning.checkpoints import KIND, network_metadata, spec_metadata
 from mastl_cli.planning.losses import ACHIEVABILITY, ROBUSTNESS_TRACES, planner_loss

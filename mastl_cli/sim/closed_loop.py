@@ -26,7 +26,6 @@ from jax import Array
 from mastl_cli.envs import Env, EnvState, WorldParams, min_agent_distance, min_obstacle_distance
 from mastl_cli.errors import MastlError
 
-
 FINISHED_AGENTS = ("stop", "yield")
 
 
