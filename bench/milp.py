@@ -2,7 +2,7 @@
 """MILP planner (STLPY on HiGHS): solve time per agent and planning time per episode.
 
     python bench/milp.py [--specs seq cover loop branch signal] [--time-limit 10] [--threads 1]
-                         [--seeds 1]
+                         [--seeds 1] [--csv OUT.csv] [--sizes-csv OUT.csv]
 
 For each spec and seed, 32 starts are drawn uniform in [0, 4]^2 and each agent's MILP is
 solved once, cold, from its own start (the program is built once per spec; that build time
@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import scipy
+from tables import markdown, write_csv
 
 from mastl_cli.dsl import load_spec
 from mastl_cli.planning.milp import MilpConfig, encode_spec, plan_milp_shared, solve_agent
@@ -43,15 +44,20 @@ def main() -> None:
                         help="HiGHS time limit per agent, seconds")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--seeds", type=int, default=1)
+    parser.add_argument("--csv", metavar="OUT.csv", help="also write the table as CSV")
+    parser.add_argument("--sizes-csv", metavar="OUT.csv",
+                        help="write each spec's program size as CSV")
     args = parser.parse_args()
     config = dataclasses.replace(MilpConfig(), time_limit_s=args.time_limit,
                                  threads=args.threads)
     print(f"scipy {scipy.__version__} milp (HiGHS), time limit {args.time_limit:g} s per agent, "
-          f"{args.threads} thread(s), {args.seeds} seed(s), regions x {config.region_scale}")
-    print("| spec | N | mean solve per agent (s) | planning per episode (s) | not optimal "
-          "| shared (s) | paper STLPY (s) |")
-    print("|---|---|---|---|---|---|---|")
-    notes = []
+          f"{args.threads} thread(s), {args.seeds} seed(s), regions x {config.region_scale}",
+          file=sys.stderr)
+    header = ["spec", "N", "mean solve per agent (s)", "planning per episode (s)",
+              "not optimal", "shared (s)", "paper STLPY (s)"]
+    size_header = ["spec", "rows", "columns", "binaries", "largest M", "build (s)",
+                   "not optimal"]
+    rows, sizes = [], []
     for name in args.specs:
         spec = load_spec(SPECS / f"{name}.stl")
         began = time.perf_counter()
@@ -71,18 +77,21 @@ def main() -> None:
         for column, n_agents in enumerate(AGENTS):
             counts = collections.Counter(st for row in statuses for st in row[:n_agents])
             not_optimal = sum(v for k, v in counts.items() if k != "optimal")
-            print(f"| {name} | {n_agents} | {times[:, :n_agents].mean():.2f} "
-                  f"| {statistics.mean(times[:, :n_agents].sum(axis=1)):.1f} "
-                  f"| {not_optimal}/{n_agents * args.seeds} "
-                  f"| {shared.planning_time_s:.2f} ({shared.status[0]}) "
-                  f"| {PAPER_STLPY_S[name][column]} |", flush=True)
-        others = {k: v for k, v in collections.Counter(
-            st for row in statuses for st in row).items() if k != "optimal"}
-        notes.append(f"- {name}: {encoding.matrix.shape[0]} rows x {encoding.matrix.shape[1]} "
-                     f"columns, {encoding.n_binaries} binaries, largest M {encoding.big_m:g}, "
-                     f"built in {encode_time:.3f} s; not optimal: {others or 'none'}")
-    print()
-    print("\n".join(notes))
+            rows.append([name, str(n_agents), f"{times[:, :n_agents].mean():.2f}",
+                         f"{statistics.mean(times[:, :n_agents].sum(axis=1)):.1f}",
+                         f"{not_optimal}/{n_agents * args.seeds}",
+                         f"{shared.planning_time_s:.2f} ({shared.status[0]})",
+                         f"{PAPER_STLPY_S[name][column]}"])
+        others = collections.Counter(st for row in statuses for st in row if st != "optimal")
+        sizes.append([name, str(encoding.matrix.shape[0]), str(encoding.matrix.shape[1]),
+                      str(encoding.n_binaries), f"{encoding.big_m:g}", f"{encode_time:.3f}",
+                      " ".join(f"{k} {v}" for k, v in sorted(others.items())) or "none"])
+    print(markdown(header, rows))
+    print(markdown(size_header, sizes), end="")
+    if args.csv:
+        write_csv(args.csv, header, rows)
+    if args.sizes_csv:
+        write_csv(args.sizes_csv, size_header, sizes)
 
 
 if __name__ == "__main__":

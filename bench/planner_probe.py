@@ -1,7 +1,8 @@
 """Training probe: train a planner in memory with config overrides and print the training
 metrics every 100 steps (no evaluation), to see whether a loss term lets the plans learn a spec.
 
-    .venv/bin/python bench/planner_probe.py loop ode 600 '{"achievability": "none", "lambda_sep": 0.0}'
+    .venv/bin/python bench/planner_probe.py loop ode 600 \
+        '{"achievability": "none", "lambda_sep": 0.0}'
 
 Arguments: spec name (specs/NAME.stl), planner kind, steps, PlannerTrainConfig overrides as
 JSON, and optionally PlannerConfig overrides as a second JSON. DubinsCar, shipped GCBF+.

@@ -1,24 +1,28 @@
 #!/usr/bin/env python3
 """Robustness evaluation speed: mastl (exact, smooth; jitted, warm) vs rtamt and stljax.
 
-    python bench/robustness.py [--sizes 1000 10000 100000] [--repeats 5]
+    python bench/robustness.py [--sizes 1000 10000 100000] [--repeats 5] [--csv OUT.csv]
 
 Prints a table of median wall times (seconds) per call on one trace of each length. mastl is
 timed warm (compiled once, then `block_until_ready`), the others as their users call them.
 rtamt is pure Python: at long traces it runs once. stljax builds T x T masks; it is skipped
-where that needs more than --stljax-max-gib of memory.
+where that needs more than --stljax-max-gib of memory. rtamt and stljax come with the
+`bench` extra: pip install -e '.[bench]'.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import statistics
+import sys
 import time
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tables import markdown, write_csv
 
 from mastl_cli.dsl import load_spec, parse_spec
 from mastl_cli.stl import compile_spec
@@ -111,13 +115,17 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000])
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--stljax-max-gib", type=float, default=2.0)
+    parser.add_argument("--csv", metavar="OUT.csv", help="also write the table as CSV")
     args = parser.parse_args()
+    missing = [name for name in ("rtamt", "stljax") if importlib.util.find_spec(name) is None]
+    if missing:
+        raise SystemExit(f"{' and '.join(missing)} missing: pip install -e '.[bench]'")
     specs = {"seq": load_spec(ROOT / "specs" / "seq.stl"),
              "loop": load_spec(ROOT / "specs" / "loop.stl"), "until": UNTIL}
     rng = np.random.default_rng(0)
-    print("| formula | T | mastl exact (s) | mastl smooth (s) | rtamt (s) | stljax (s) "
-          "| rtamt / mastl exact | exact - rtamt |")
-    print("|---|---|---|---|---|---|---|---|")
+    header = ["formula", "T", "mastl exact (s)", "mastl smooth (s)", "rtamt (s)",
+              "stljax (s)", "rtamt / mastl exact", "exact - rtamt"]
+    rows = []
     for name, spec in specs.items():
         for size in args.sizes:
             # a random walk through the four regions, so the formulas are neither trivially
@@ -133,9 +141,13 @@ def main() -> None:
                 stljax = f"{time_stljax(name, jnp.asarray(trajectory), args.repeats):.2e}"
             else:
                 stljax = f"skipped (masks ~{mask_gib:.0f} GiB)"
-            print(f"| {name} | {size} | {exact:.2e} | {smooth:.2e} | {reference:.2e} | "
-                  f"{stljax} | {reference / exact:.0f}x | "
-                  f"{abs(exact_value - reference_value):.1e} |", flush=True)
+            rows.append([name, str(size), f"{exact:.2e}", f"{smooth:.2e}", f"{reference:.2e}",
+                         stljax, f"{reference / exact:.0f}x",
+                         f"{abs(exact_value - reference_value):.1e}"])
+            print(f"{name} T = {size}: done", file=sys.stderr, flush=True)
+    print(markdown(header, rows), end="")
+    if args.csv:
+        write_csv(args.csv, header, rows)
 
 
 if __name__ == "__main__":

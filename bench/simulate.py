@@ -2,6 +2,7 @@
 """Closed-loop speed: agent-steps per second with the nominal controller.
 
     python bench/simulate.py [--env si] [--agents 8 32 128 512 1024] [--seeds 1 30]
+                             [--csv OUT.csv]
 
 One plan step pattern for everyone: 16 waypoints (T = 15, k = 20, horizon 5 k T = 1500 steps,
 as for specs/seq.stl), a random walk from each agent's start. The area grows with N so the
@@ -15,10 +16,12 @@ import argparse
 import dataclasses
 import math
 import statistics
+import sys
 import time
 
 import jax
 import jax.numpy as jnp
+from tables import markdown, write_csv
 
 from mastl_cli.control import NominalController
 from mastl_cli.envs import get_env
@@ -43,15 +46,16 @@ def main() -> None:
     parser.add_argument("--agents", type=int, nargs="+", default=[8, 32, 128, 512, 1024])
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 30])
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--csv", metavar="OUT.csv", help="also write the table as CSV")
     args = parser.parse_args()
     env = get_env(args.env)
     controller = NominalController(env)
     config = FollowConfig()
     horizon_steps = config.horizon(PLAN_LENGTH, INTERVAL) + 1
     print(f"env {args.env}, {horizon_steps} steps per episode, {jax.device_count()} device(s): "
-          f"{jax.devices()[0].device_kind}")
-    print("| N | seeds | area | wall (s) | agent-steps/s | us per agent-step |")
-    print("|---|---|---|---|---|---|")
+          f"{jax.devices()[0].device_kind}", file=sys.stderr)
+    header = ["N", "seeds", "area", "wall (s)", "agent-steps/s", "us per agent-step"]
+    rows = []
     for n_seeds in args.seeds:
         for n_agents in args.agents:
             area = 4.0 * math.sqrt(max(n_agents, 8) / 8)
@@ -71,8 +75,12 @@ def main() -> None:
                 times.append(time.perf_counter() - start)
             wall = statistics.median(times)
             agent_steps = n_agents * n_seeds * horizon_steps
-            print(f"| {n_agents} | {n_seeds} | {area:.1f} | {wall:.3f} | "
-                  f"{agent_steps / wall:.3g} | {1e6 * wall / agent_steps:.3f} |", flush=True)
+            rows.append([str(n_agents), str(n_seeds), f"{area:.1f}", f"{wall:.3f}",
+                         f"{agent_steps / wall:.3g}", f"{1e6 * wall / agent_steps:.3f}"])
+            print(f"N = {n_agents}, {n_seeds} seeds: {wall:.3f} s", file=sys.stderr, flush=True)
+    print(markdown(header, rows), end="")
+    if args.csv:
+        write_csv(args.csv, header, rows)
 
 
 if __name__ == "__main__":
