@@ -12,8 +12,15 @@ import pytest
 
 from mastl_cli.dsl import load_spec, parse_spec
 from mastl_cli.dsl import spec as s
-from mastl_cli.planning.milp import (MilpConfig, MilpError, MilpUnsupported, encode_spec, plan_milp,
-                                plan_milp_shared, solve_agent)
+from mastl_cli.planning.milp import (
+    MilpConfig,
+    MilpError,
+    MilpUnsupported,
+    encode_spec,
+    plan_milp,
+    plan_milp_shared,
+    solve_agent,
+)
 from mastl_cli.stl import compile_spec
 
 SPEC_DIR = Path(__file__).resolve().parent.parent / "specs"
@@ -395,3 +402,11 @@ def test_stlpy_robustness_agrees_on_the_shipped_specs(path, spec_plans, x64):
     theirs = float(np.asarray(to_stlpy(planned.formula).robustness(wander.T.copy(), 0))
                    .reshape(-1)[0])
     assert theirs == pytest.approx(float(compile_spec(planned).robustness(wander)), abs=1e-9)
+
+
+def test_milp_solves_bound_what_plan_cell_solves():
+    from mastl_cli.planning.evaluate import milp_solves
+
+    assert milp_solves("milp", 8, 30) == 240  # one program per agent and episode
+    assert milp_solves("milp-shared", 32, 30) == 1  # one plan, whatever the starts
+    assert milp_solves("gnn-ode", 32, 30) == 0

@@ -77,11 +77,19 @@ def eval_command(
     from mastl_cli.control import resolve_controller
     from mastl_cli.dsl import load_spec
     from mastl_cli.envs import get_env
-    from mastl_cli.io.eval_csv import (EpisodeRow, done_keys, parse_shard, read_episodes,
-                                       run_settings, select_shard, summarize_cells,
-                                       write_episodes, write_summary)
+    from mastl_cli.io.eval_csv import (
+        EpisodeRow,
+        done_keys,
+        parse_shard,
+        read_episodes,
+        run_settings,
+        select_shard,
+        summarize_cells,
+        write_episodes,
+        write_summary,
+    )
     from mastl_cli.planning.episodes import planning_params
-    from mastl_cli.planning.evaluate import ALL_PLANNERS, evaluate_cell, spec_name
+    from mastl_cli.planning.evaluate import ALL_PLANNERS, evaluate_cell, milp_solves, spec_name
     from mastl_cli.sim import FollowConfig
 
     follow = FollowConfig(finished_agents=finished_agents)
@@ -128,8 +136,12 @@ def eval_command(
     params = planning_params(env, obstacles)
     milp_config = MilpConfig(time_limit_s=time_limit, threads=threads,
                              area_size=params.area_size)
+    solves = {planner: sum(milp_solves(planner, n, len(cell_seeds))
+                           for (_, n, kind), cell_seeds in cells.items() if kind == planner)
+              for planner in planners}
+    _announce(cells, names, solves, time_limit)
     with stop_on_signals() as stop_requested, progress_bar(
-            f"eval: {len(jobs)} episodes in {len(cells)} cells") as on_progress:
+            f"eval: {len(jobs)} episodes in {len(cells)} cells", total=len(jobs)) as on_progress:
         finished = 0
         for (i, n, planner), cell_seeds in cells.items():
             if stop_requested():
@@ -153,6 +165,33 @@ def eval_command(
                    "--resume", err=True)
 
 
+def _announce(cells: dict, names: list[str], solves: dict[str, int], time_limit: float) -> None:
+    """Before a long run, on stderr: the cells it will run, and the MILP's worst case (every
+    solve taking the whole time limit), so the user can narrow the run first."""
+    from rich.table import Table
+
+    from mastl_cli.cli.progress import format_duration
+    from mastl_cli.cli.render import stderr_console
+
+    if not cells:
+        return
+    grouped: dict[tuple[str, int], dict[str, int]] = {}
+    for (i, n, planner), cell_seeds in cells.items():
+        grouped.setdefault((names[i], n), {})[planner] = len(cell_seeds)
+    table = Table(title="cells to run (episodes per planner)")
+    for column in ("spec", "N", "planners"):
+        table.add_column(column)
+    for (name, n), by_planner in grouped.items():
+        table.add_row(name, str(n), ", ".join(f"{p} {k}" for p, k in by_planner.items()))
+    console = stderr_console()
+    console.print(table)
+    for planner, count in solves.items():
+        if count:
+            console.print(f"{planner}: {count} solves x {time_limit:g} s limit: at most "
+                          f"{format_duration(count * time_limit)} of solving (narrow with "
+                          "--spec, --n, --seeds or --time-limit)", highlight=False)
+
+
 def eval_merge_command(
     out: Path = typer.Argument(..., metavar="OUT", help="Folder for the merged files."),
     parts: List[Path] = typer.Argument(..., metavar="DIR...",
@@ -161,8 +200,12 @@ def eval_merge_command(
 ):
     """Join the episodes.csv of several mastl eval runs (e.g. --shard parts) into
     OUT/episodes.csv and OUT/summary.csv; the result equals a single run's files."""
-    from mastl_cli.io.eval_csv import merge_episode_files, summarize_cells, write_episodes, \
-        write_summary
+    from mastl_cli.io.eval_csv import (
+        merge_episode_files,
+        summarize_cells,
+        write_episodes,
+        write_summary,
+    )
 
     rows = merge_episode_files([part / "episodes.csv" for part in parts])
     out.mkdir(parents=True, exist_ok=True)
@@ -177,9 +220,8 @@ def _report(summaries, specs, out: Path, plots: bool) -> None:
     from rich.table import Table
 
     from mastl_cli.cli.render import stdout_console
-    from mastl_cli.io.paper_tables import PAPER_NOT_REPRODUCED, load_paper_results
-
     from mastl_cli.dsl import load_spec
+    from mastl_cli.io.paper_tables import PAPER_NOT_REPRODUCED, load_paper_results
     from mastl_cli.planning.evaluate import spec_name
 
     paper = load_paper_results()

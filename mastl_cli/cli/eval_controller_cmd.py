@@ -57,7 +57,8 @@ def eval_controller_command(
     obstacles = round(8 * scale**2) if obstacles is None else obstacles
     params = dataclasses.replace(env.params, area_size=area, n_obstacles=obstacles)
     policy, weights, kind = resolve_controller(controller, env, checkpoint, detour)
-    with progress_bar(f"{kind}: {seeds} episodes of {n_agents} agents") as on_progress:
+    with progress_bar(f"{kind}: {seeds} episodes of {n_agents} agents, steps",
+                      total=max_steps) as on_progress:
         result = goal_reaching(env, params, n_agents, list(range(seeds)), policy, weights,
                                GoalReachingConfig(max_steps=max_steps), on_progress)
     rates = result.rates()

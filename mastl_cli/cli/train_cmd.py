@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 from typing import Optional, Tuple
 
@@ -110,8 +109,7 @@ def train_command(
     from mastl_cli.dsl import load_spec
     from mastl_cli.envs import get_env
     from mastl_cli.nn.gnn import GnnConfig
-    from mastl_cli.planning.checkpoints import (KIND, config_from_metadata,
-                                                shipped_planner_dir)
+    from mastl_cli.planning.checkpoints import KIND, config_from_metadata, shipped_planner_dir
     from mastl_cli.planning.planner import PlannerConfig
     from mastl_cli.planning.train_planner import PlannerTrainConfig, run_planner_training
 
@@ -153,7 +151,8 @@ def train_command(
     controller_record = _controller_record(controller_checkpoint, env.name)
     stderr = typer.get_text_stream("stderr")
     with stop_on_signals() as stop_requested, progress_bar(
-            f"training {planner_config.kind} on {spec_path.name} ({env.name})") as on_progress:
+            f"training {planner_config.kind} on {spec_path.name} ({env.name})",
+            start=None) as on_progress:
         def report(done: int, total: int, metrics: dict) -> None:
             on_progress(done, total)
             if done % 50 == 0 or done == total:

@@ -39,8 +39,7 @@ def train_controller_command(
     continues from DIR with the settings it was started with.
     """
     from mastl_cli.cli.progress import progress_bar
-    from mastl_cli.control.checkpoints import (KIND, config_from_metadata,
-                                               shipped_controller_dir)
+    from mastl_cli.control.checkpoints import KIND, config_from_metadata, shipped_controller_dir
     from mastl_cli.control.gcbf import default_config
     from mastl_cli.control.train_gcbf import TrainConfig, run_training
     from mastl_cli.envs import get_env
@@ -71,7 +70,7 @@ def train_controller_command(
     stderr = typer.get_text_stream("stderr")
 
     with stop_on_signals() as stop_requested, progress_bar(
-            f"training gcbf+ ({env.name})") as on_progress:
+            f"training gcbf+ ({env.name})", start=None) as on_progress:
         def report(done: int, total: int, metrics: dict) -> None:
             on_progress(done, total)
             if done % 20 == 0 or done == total:

@@ -80,6 +80,15 @@ def plan_cell(spec: Spec, env: Env, params: WorldParams, planner: str, episodes:
                      tuple(p.planning_time_s for p in plans), tuple(p.status for p in plans))
 
 
+def milp_solves(planner: str, n_agents: int, n_episodes: int) -> int:
+    """How many MILPs plan_cell solves for a cell: one per agent and episode (milp), one for
+    the whole cell (milp-shared), none for a learned planner. Times the solver's time limit,
+    an upper bound on the cell's planning time."""
+    if planner == "milp":
+        return n_agents * n_episodes
+    return 1 if planner == "milp-shared" else 0
+
+
 def _episode_sharding(n_episodes: int) -> NamedSharding | None:
     devices = jax.devices()
     if len(devices) < 2 or n_episodes % len(devices):
@@ -129,4 +138,4 @@ def evaluate_cell(spec: Spec, env: Env, params: WorldParams, planner: str, n_age
 
 
 __all__ = ["ALL_PLANNERS", "CellPlans", "EpisodeScore", "MILP_PLANNERS", "evaluate_cell",
-           "plan_cell", "run_episodes", "spec_name"]
+           "milp_solves", "plan_cell", "run_episodes", "spec_name"]
