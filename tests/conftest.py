@@ -8,7 +8,9 @@ so a failing case is reproduced by its seed.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -19,6 +21,22 @@ import pytest
 # windows starting here (rtamt has no true / false either). Kept small: rtamt's cost grows
 # with the window.
 FAR = 40
+# Compilations cheaper than this are not worth a cache file (most eager op-by-op kernels).
+CACHE_MIN_COMPILE_S = 0.2
+
+
+def pytest_configure(config):
+    """A persistent JAX compilation cache in the run's own .pytest_cache folder: on two cores
+    most of the suite's time is XLA compiling, and many tests (and the subprocesses some of
+    them start) compile the same programs again. Set before any test compiles; the
+    environment variables carry it into subprocesses."""
+    cache = Path(config.rootpath) / ".pytest_cache" / "jax-compilation"
+    settings = {"jax_compilation_cache_dir": str(cache),
+                "jax_persistent_cache_min_compile_time_secs": CACHE_MIN_COMPILE_S,
+                "jax_persistent_cache_min_entry_size_bytes": 0}
+    for name, value in settings.items():
+        os.environ[name.upper()] = str(value)
+        jax.config.update(name, value)
 
 
 @dataclass(frozen=True)
@@ -240,6 +258,67 @@ class FormulaGenerator:
         return out
 
 
+# ------------------------------------------------------------------ tiny trained models
+# Trained once per test session (per xdist worker: the modules that use them share one
+# xdist group, so they run on one worker) and shared read-only by the CLI tests.
+TINY_SPEC = """
+const T = 4
+plan length = T, interval = 5
+region A = box(center=(0, 0), size=1.0)
+region B = box(center=(2, 2), size=1.0)
+spec = eventually[0, 2] in(A) and eventually[2, T] in(B)
+"""
+TINY_MODELS = pytest.mark.xdist_group("tiny-models")
+
+
+def invoke(*args):
+    from typer.testing import CliRunner
+
+    from mastl_cli.cli.app import app
+
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+@dataclass(frozen=True)
+class TinyModels:
+    spec: Path  # TINY_SPEC as root/tiny.stl
+    controller: Path  # a GCBF+ checkpoint for si
+    planner_root: Path  # planner_root/tiny/si/{gnn-ode,ode}
+
+    def planner(self, kind: str) -> Path:
+        return self.planner_root / "tiny" / "si" / kind
+
+
+@pytest.fixture(scope="session")
+def tiny_models(tmp_path_factory) -> TinyModels:
+    """A GCBF+ controller for si (2 iterations, width 8, 3 agents, 1 obstacle) and, through
+    it, a GNN-ODE planner for TINY_SPEC trained with every recipe option (3 steps) and an ODE
+    planner (2 steps), all through `mastl train-controller` and `mastl train`."""
+    root = tmp_path_factory.mktemp("tiny-models")
+    spec = root / "tiny.stl"
+    spec.write_text(TINY_SPEC)
+    models = TinyModels(spec, root / "controller" / "si", root / "planners")
+    models.controller.parent.mkdir()
+    result = invoke("train-controller", "--env", "si", "--steps", "2", "--width", "8",
+                    "--n", "3", "--obstacles", "1", "--out", models.controller)
+    assert result.exit_code == 0, result.output
+    assert "finished at iteration 2/2" in result.stdout
+    models.planner("gnn-ode").parent.mkdir(parents=True)
+    result = invoke("train", spec, "--env", "si", "--steps", "3", "--width", "8", "--n", "3",
+                    "--separation-ramp", "0.5", "0.8", "--robustness-trace", "reach",
+                    "--stl-weight", "2", "--reach-radius", "0.4", "--also-n", "6",
+                    "--plan-robustness-target", "0.35",
+                    "--controller-checkpoint", models.controller,
+                    "--out", models.planner("gnn-ode"))
+    assert result.exit_code == 0, result.output
+    assert "finished at step 3/3" in result.stdout
+    result = invoke("train", spec, "--env", "si", "--planner", "ode", "--steps", "2",
+                    "--width", "8", "--n", "2", "--controller-checkpoint", models.controller,
+                    "--out", models.planner("ode"))
+    assert result.exit_code == 0, result.output
+    return models
+
+
 @pytest.fixture
 def x64():
     """Run the test with jax float64 enabled."""
@@ -250,3 +329,12 @@ def x64():
 @pytest.fixture(scope="session")
 def formula_generator():
     return FormulaGenerator
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist's --dist loadgroup, each module runs on one worker, so module- and
+    session-scoped fixtures are built once; the modules that share the tiny trained models
+    share one group."""
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))

@@ -7,6 +7,7 @@ from typer.testing import CliRunner
 
 from mastl_cli.cli.app import app
 from mastl_cli.io.plan_json import plan_to_json
+from tests.conftest import TINY_MODELS
 
 runner = CliRunner()
 
@@ -15,14 +16,13 @@ def invoke(*args):
     return runner.invoke(app, [str(a) for a in args])
 
 
+pytestmark = TINY_MODELS
+
+
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    out = tmp_path_factory.mktemp("ctl") / "si"
-    result = invoke("train-controller", "--env", "si", "--steps", "2", "--width", "8",
-                    "--n", "3", "--obstacles", "1", "--out", out)
-    assert result.exit_code == 0, result.output
-    assert "finished at iteration 2/2" in result.stdout
-    return out
+def checkpoint(tiny_models):
+    """`mastl train-controller --env si --steps 2 --width 8 --n 3 --obstacles 1`'s output."""
+    return tiny_models.controller
 
 
 def test_checkpoint_files_and_metadata(checkpoint):

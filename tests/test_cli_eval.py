@@ -9,8 +9,7 @@ from typer.testing import CliRunner
 
 from mastl_cli.cli.app import app
 from mastl_cli.io.eval_csv import EPISODE_COLUMNS, read_episodes
-
-from tests.test_planning import TINY_SPEC
+from tests.conftest import TINY_MODELS
 
 runner = CliRunner()
 
@@ -19,25 +18,18 @@ def invoke(*args):
     return runner.invoke(app, [str(a) for a in args])
 
 
+pytestmark = TINY_MODELS
+
+
 @pytest.fixture(scope="module")
-def setup(tmp_path_factory):
+def setup(tmp_path_factory, tiny_models):
+    """A folder for this module's runs, and the options of a tiny sweep: TINY_SPEC, N = 2,
+    two seeds, the tiny learned planners and the shared MILP, under the tiny controller."""
     root = tmp_path_factory.mktemp("eval")
-    spec = root / "tiny.stl"
-    spec.write_text(TINY_SPEC)
-    controller = root / "controller"
-    assert invoke("train-controller", "--env", "si", "--steps", "1", "--width", "8", "--n", "2",
-                  "--obstacles", "0", "--out", controller).exit_code == 0
-    planners = root / "planners"
-    (planners / "tiny" / "si").mkdir(parents=True)
-    for kind in ("gnn-ode", "ode"):
-        result = invoke("train", spec, "--env", "si", "--planner", kind, "--steps", "2",
-                        "--width", "8", "--n", "2", "--controller-checkpoint", controller,
-                        "--out", planners / "tiny" / "si" / kind)
-        assert result.exit_code == 0, result.output
-    common = ["--env", "si", "--spec", spec, "--n", "2", "--seeds", "2", "--planner",
-              "gnn-ode", "--planner", "ode", "--planner", "milp-shared", "--planner-root",
-              planners, "--controller-checkpoint", controller, "--time-limit", "5",
-              "--no-plots"]
+    common = ["--env", "si", "--spec", tiny_models.spec, "--n", "2", "--seeds", "2",
+              "--planner", "gnn-ode", "--planner", "ode", "--planner", "milp-shared",
+              "--planner-root", tiny_models.planner_root, "--controller-checkpoint",
+              tiny_models.controller, "--time-limit", "5", "--no-plots"]
     return root, common
 
 
@@ -55,6 +47,9 @@ def test_a_tiny_sweep_writes_episodes_summary_and_a_table(setup):
     summary = (out / "summary.csv").read_text().splitlines()
     assert len(summary) == 1 + 3
     assert "success (%)" in result.stdout and "milp-shared" in result.stdout
+    # before it starts: the cells, and the MILP's worst case (one shared solve per cell)
+    assert "cells to run" in result.stderr and "gnn-ode 2, ode 2, milp-shared 2" in result.stderr
+    assert "milp-shared: 1 solves x 5 s limit: at most 0:05 of solving" in result.stderr
     # the same seeds are the same episodes for every planner: the shared MILP plan does not
     # depend on the starts, the learned ones do
     by_planner = {}
@@ -114,12 +109,13 @@ def test_cells_shard_over_two_devices_with_equal_results(setup, tmp_path):
         read_episodes(single))
 
 
-def test_yielding_finished_agents_are_recorded_and_resume_refuses_another_setting(setup):
+def test_yielding_finished_agents_are_recorded_and_resume_refuses_another_setting(
+        setup, tiny_models):
     root, _ = setup
     out = root / "yield"
-    base = ["eval", "--env", "si", "--spec", root / "tiny.stl", "--n", "2", "--seeds", "1",
-            "--planner", "gnn-ode", "--planner-root", root / "planners", "--no-plots"]
-    gcbf = ["--controller-checkpoint", root / "controller"]
+    base = ["eval", "--env", "si", "--spec", tiny_models.spec, "--n", "2", "--seeds", "1",
+            "--planner", "gnn-ode", "--planner-root", tiny_models.planner_root, "--no-plots"]
+    gcbf = ["--controller-checkpoint", tiny_models.controller]
     result = invoke(*base, *gcbf, "--finished-agents", "yield", "--out", out)
     assert result.exit_code == 0, result.output
     rows = read_episodes(out / "episodes.csv")

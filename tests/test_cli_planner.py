@@ -15,7 +15,7 @@ from mastl_cli.io.checkpoint import load_checkpoint
 from mastl_cli.nn.gnn import GnnConfig
 from mastl_cli.planning.planner import PlannerConfig
 from mastl_cli.planning.train_planner import PlannerTrainConfig, run_planner_training
-from tests.test_planning import TINY_SPEC
+from tests.conftest import TINY_MODELS, TINY_SPEC
 
 runner = CliRunner()
 
@@ -24,25 +24,14 @@ def invoke(*args):
     return runner.invoke(app, [str(a) for a in args])
 
 
+pytestmark = TINY_MODELS
+
+
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory):
-    root = tmp_path_factory.mktemp("planner")
-    spec = root / "tiny.stl"
-    spec.write_text(TINY_SPEC)
-    controller = root / "controller"
-    result = invoke("train-controller", "--env", "si", "--steps", "1", "--width", "8",
-                    "--n", "3", "--obstacles", "0", "--out", controller)
-    assert result.exit_code == 0, result.output
-    planner = root / "gnn-ode"
-    result = invoke("train", spec, "--env", "si", "--steps", "3", "--width", "8", "--n", "3",
-                    "--separation-ramp", "0.5", "0.8", "--robustness-trace", "reach",
-                    "--stl-weight", "2", "--reach-radius", "0.4", "--also-n", "6",
-                    "--plan-robustness-target", "0.35",
-                    "--controller-checkpoint", controller,
-                    "--out", planner)
-    assert result.exit_code == 0, result.output
-    assert "finished at step 3/3" in result.stdout
-    return spec, controller, planner
+def trained(tiny_models):
+    """TINY_SPEC, the tiny GCBF+ controller and the GNN-ODE planner `mastl train` made for the
+    spec through it with every recipe option (tests/conftest.py: tiny_models)."""
+    return tiny_models.spec, tiny_models.controller, tiny_models.planner("gnn-ode")
 
 
 def test_train_writes_a_checkpoint_bound_to_the_spec(trained):

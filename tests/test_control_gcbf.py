@@ -85,7 +85,7 @@ def test_loss_is_finite_on_edge_cases(env_name):
     def loss(w):
         return gcbf_loss(w, w["cbf"], batch, labels, ~labels, env, env.params, TINY)
 
-    (value, metrics), grads = jax.value_and_grad(loss, has_aux=True)(weights)
+    (value, metrics), grads = jax.jit(jax.value_and_grad(loss, has_aux=True))(weights)
     assert np.isfinite(float(value))
     assert all(np.isfinite(float(v)) for v in metrics.values())
     assert all(bool(jnp.all(jnp.isfinite(g))) for g in jax.tree.leaves(grads))
@@ -148,8 +148,10 @@ def test_own_barrier_condition_is_the_jacobian_diagonal():
     env, params, state = _crowded_dubins()
     weights = init_weights(jax.random.PRNGKey(1), env, TINY)
     actions = jnp.asarray(np.random.default_rng(0).uniform(-0.5, 0.5, (6, 2)), jnp.float32)
-    gain, offset = own_barrier_condition(weights["cbf"], state, actions, env, params, 0.7)
+    gain, offset = jax.jit(lambda a: own_barrier_condition(weights["cbf"], state, a, env,
+                                                           params, 0.7))(actions)
 
+    @jax.jit
     def h_next(step_actions):  # every agent moves: the full graph, nothing frozen
         return cbf_values(weights["cbf"], env.graph(env.step(state, step_actions, params),
                                                     params))

@@ -1,6 +1,7 @@
 """The learned planners: shapes for any N, finite gradients, training lowers the loss."""
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -25,14 +26,8 @@ from mastl_cli.planning.planner import PlannerConfig, init_planner, plan_waypoin
 from mastl_cli.planning.train_planner import PlannerTrainConfig, make_train
 from mastl_cli.sim import FollowConfig, simulate
 from mastl_cli.stl import compile_spec
+from tests.conftest import TINY_SPEC
 
-TINY_SPEC = """
-const T = 4
-plan length = T, interval = 5
-region A = box(center=(0, 0), size=1.0)
-region B = box(center=(2, 2), size=1.0)
-spec = eventually[0, 2] in(A) and eventually[2, T] in(B)
-"""
 TINY = GnnConfig(width=8, layers=2)
 
 
@@ -240,7 +235,7 @@ def test_loss_gradients_are_finite_and_match_finite_differences(spec, kind):
                             lambda_stl=0.5, lambda_ach=10.0, separation_distance=0.4,
                             lambda_sep=1.0).total
 
-    grads = jax.grad(loss)(weights)
+    grads = jax.jit(jax.grad(loss))(weights)
     leaves = jax.tree.leaves(grads)
     assert all(bool(jnp.all(jnp.isfinite(g))) for g in leaves)
     assert sum(float(jnp.sum(jnp.abs(g))) for g in leaves) > 0
@@ -260,11 +255,14 @@ def test_loss_gradients_are_finite_and_match_finite_differences(spec, kind):
                                 interval=5, kind=kind, temperature=3.0, operator="softmax",
                                 lambda_stl=0.5, lambda_ach=10.0).total
 
+        # eager: jaxlib 0.10.2's CPU backend miscompiles this gradient under jit (softmax
+        # operator, two batch axes; bench/notes/2026-12-16-xla-softmax-gradient.md)
         grads64 = jax.grad(loss64)(weights64)
         analytic = sum(float(jnp.vdot(g, d)) for g, d in zip(jax.tree.leaves(grads64),
                                                              jax.tree.leaves(direction)))
         h = 1e-6
         shift = lambda s: jax.tree.map(lambda w, d: w + s * d, weights64, direction)
+        loss64 = jax.jit(loss64)  # one compilation for both shifted points; values are exact
         numeric = (float(loss64(shift(h))) - float(loss64(shift(-h)))) / (2 * h)
     np.testing.assert_allclose(analytic, numeric, rtol=1e-4, atol=1e-6)
 
@@ -297,6 +295,7 @@ def test_extra_agent_counts_add_their_loss_with_as_many_agents_in_all(spec):
     metrics = trainer.iterate(state)[1]
     params = trainer.params
 
+    @functools.partial(jax.jit, static_argnums=(1, 2))
     def reference(key, n_agents, n_episodes):
         starts = jax.vmap(lambda k: env.reset(k, params, n_agents))(
             jax.random.split(key, n_episodes))
@@ -331,10 +330,13 @@ def test_separation_ramp_starts_at_zero_weight_and_reaches_the_full_weight(spec)
                               final_learning_rate=1e-2, lambda_sep=50.0,
                               separation_distance=3.0)
     planner = PlannerConfig(kind="ode")
+    trainers = {}  # one compiled trainer per config, for every iteration asked of it
 
     def losses(config, iterations):
-        trainer = make_train(env, compile_spec(spec), 4, 5, planner, config, controller,
-                             controller_weights)
+        if config not in trainers:
+            trainers[config] = make_train(env, compile_spec(spec), 4, 5, planner, config,
+                                          controller, controller_weights)
+        trainer = trainers[config]
         state = trainer.init()
         state = state._replace(iteration=jnp.asarray(iterations, jnp.int32))
         return trainer.iterate(state)[1]
