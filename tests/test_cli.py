@@ -50,6 +50,7 @@ def _trace(tmp_path, rows, header="x,y"):
     return path
 
 
+@pytest.mark.slow
 def test_compile_trace_robustness_exact_and_smooth(tmp_path):
     # in A at 0..5, in B at 5..10, in C at 10..15: all three eventually's hold
     rows = [(0.1, 0.0)] * 5 + [(2.0, 2.2)] * 5 + [(2.0, 0.0)] * 6

@@ -18,7 +18,7 @@ def invoke(*args):
     return runner.invoke(app, [str(a) for a in args])
 
 
-pytestmark = TINY_MODELS
+pytestmark = [TINY_MODELS, pytest.mark.slow]
 
 
 @pytest.fixture(scope="module")

@@ -52,6 +52,7 @@ def invoke(*args):
     return runner.invoke(app, [str(a) for a in args])
 
 
+@pytest.mark.slow
 def test_simulate_json_metrics_and_outputs(plan_file, tmp_path):
     run_csv, run_mcap = tmp_path / "run.csv", tmp_path / "run.mcap"
     result = invoke("simulate", plan_file, "--json", "--csv", run_csv, "--mcap", run_mcap,
@@ -119,6 +120,7 @@ def test_simulate_table(plan_file):
     assert result.exit_code == 0 and "success rate" in result.stdout
 
 
+@pytest.mark.slow
 def test_render_run_and_plan(plan_file, tmp_path):
     run_mcap = tmp_path / "run.mcap"
     assert invoke("simulate", plan_file, "--mcap", run_mcap, "--every", "25").exit_code == 0

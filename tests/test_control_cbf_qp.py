@@ -86,6 +86,7 @@ def crowded_states(env, params, key):
 
 
 @pytest.mark.parametrize("name", ENV_NAMES)
+@pytest.mark.slow
 def test_actions_stay_in_the_limits_under_jit_and_vmap(name):
     env = get_env(name)
     params = dataclasses.replace(env.params, area_size=2.0)

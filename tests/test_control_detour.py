@@ -30,6 +30,7 @@ def box(center, half_size, angle=0.0):
                      jnp.array([angle], jnp.float32))
 
 
+@pytest.mark.slow
 def test_blocked_straight_path_turns_left_by_the_first_clear_step():
     # a 0.2 x 0.8 box 0.3 m ahead: 30 and 60 degrees still graze it, 90 is clear
     state = state_of([[0.0, 0.0]], [[2.0, 0.0]], box((0.4, 0.0), (0.1, 0.4)))
@@ -37,6 +38,7 @@ def test_blocked_straight_path_turns_left_by_the_first_clear_step():
     np.testing.assert_allclose(goal, [0.0, 0.5], atol=1e-6)
 
 
+@pytest.mark.slow
 def test_clear_path_near_goal_and_no_obstacles_leave_goals_unchanged():
     goals = [[2.0, 0.0], [1.0, 1.0]]
     beside = state_of([[0.0, 0.0], [0.0, 1.0]], goals, box((0.4, 0.5), (0.1, 0.1)))
@@ -86,6 +88,7 @@ def reference_detour(position, goal, obstacles, config, sensing_radius):
     return position + reach * direction
 
 
+@pytest.mark.slow
 def test_matches_a_brute_force_reference_on_random_scenes():
     config = DetourConfig()
     turned = 0
@@ -141,6 +144,7 @@ def test_resolve_controller_wraps_the_safe_kinds_only_and_by_default_the_car():
     assert hash(Detouring(plain)) == hash(Detouring(CbfQpController(env)))
 
 
+@pytest.mark.slow
 def test_detour_passes_goals_through_exactly_without_obstacles():
     env = get_env("dubins")
     params = dataclasses.replace(env.params, n_obstacles=0)
@@ -163,6 +167,7 @@ class GoalRecorder:
         return jnp.zeros((state.agents.shape[0], 2))
 
 
+@pytest.mark.slow
 def test_only_stalled_or_sliding_agents_are_detoured():
     env = get_env("di")
     wall = box((0.6, 0.0), (0.1, 0.4))  # 0.5 m ahead of agents at x = 0

@@ -35,6 +35,7 @@ def scene(env, agents, obstacles=NO_OBSTACLES):
     return EnvState(agents, agents[:, :2] + 1.0, obstacles)
 
 
+@pytest.mark.slow
 def test_unsafe_labels_on_constructed_scenes():
     di = get_env("di")
     p = di.params
@@ -70,6 +71,7 @@ def test_safe_labels_match_a_loop():
 
 
 @pytest.mark.parametrize("env_name", ["si", "di", "dubins"])
+@pytest.mark.slow
 def test_loss_is_finite_on_edge_cases(env_name):
     env = get_env(env_name)
     weights = init_weights(jax.random.PRNGKey(0), env, TINY)
@@ -91,6 +93,7 @@ def test_loss_is_finite_on_edge_cases(env_name):
     assert all(bool(jnp.all(jnp.isfinite(g))) for g in jax.tree.leaves(grads))
 
 
+@pytest.mark.slow
 def test_tiny_training_runs_and_changes_the_weights():
     env = get_env("di")
     trainer = make_train(env, TINY, TINY_TRAIN)
@@ -104,6 +107,7 @@ def test_tiny_training_runs_and_changes_the_weights():
     assert any(jax.tree.leaves(changed))
 
 
+@pytest.mark.slow
 def test_resume_is_bit_for_bit(tmp_path):
     env = get_env("si")
     straight = run_training(env, TINY, TINY_TRAIN, tmp_path / "straight")
@@ -123,6 +127,7 @@ def test_resume_is_bit_for_bit(tmp_path):
     assert metadata["iterations_done"] == 4 and metadata["env"] == "si"
 
 
+@pytest.mark.slow
 def test_checkpoint_for_another_env_or_config_is_refused(tmp_path):
     env = get_env("si")
     run_training(env, TINY, dataclasses.replace(TINY_TRAIN, iterations=1), tmp_path / "si")
@@ -144,6 +149,7 @@ def _crowded_dubins(n_agents=6, seed=4):
     return env, params, state._replace(agents=agents.at[:, 3].set(0.5))
 
 
+@pytest.mark.slow
 def test_own_barrier_condition_is_the_jacobian_diagonal():
     env, params, state = _crowded_dubins()
     weights = init_weights(jax.random.PRNGKey(1), env, TINY)
@@ -166,6 +172,7 @@ def test_own_barrier_condition_is_the_jacobian_diagonal():
                                atol=1e-5)
 
 
+@pytest.mark.slow
 def test_gcbf_qp_moves_only_the_actions_that_break_the_learned_condition():
     env, params, state = _crowded_dubins()
     weights = init_weights(jax.random.PRNGKey(2), env, TINY)

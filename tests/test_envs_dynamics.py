@@ -90,6 +90,7 @@ def test_step_gradients_match_finite_differences(name):
 
 
 @pytest.mark.parametrize("name", ["si", "di", "dubins"])
+@pytest.mark.slow
 def test_reset_and_step_jit_and_vmap_over_seeds(name):
     env = get_env(name)
     params = dataclasses.replace(env.params, n_obstacles=8)

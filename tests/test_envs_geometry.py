@@ -86,6 +86,7 @@ def test_lidar_without_obstacles_reports_max_range():
     np.testing.assert_array_equal(scan.distances, np.full((3, 16), 0.5))
 
 
+@pytest.mark.slow
 def test_signed_distance_matches_brute_force_inside_and_outside():
     points, obstacles = random_scene(3, n_agents=200, n_obstacles=4)
     distances = np.asarray(signed_distance_to_obstacles(points, obstacles))
@@ -95,6 +96,7 @@ def test_signed_distance_matches_brute_force_inside_and_outside():
     assert np.any(expected < 0)
 
 
+@pytest.mark.slow
 def test_safety_helpers_flag_collisions_and_obstacle_contact():
     params = SingleIntegratorParams()  # agent radius 0.05
     obstacles = Obstacles(centers=jnp.array([[2.0, 2.0]]), half_sizes=jnp.array([[0.5, 0.25]]),

@@ -30,6 +30,7 @@ def random_state(name, seed, n_agents, area_size):
 
 @pytest.mark.parametrize("name,n_agents,area_size", [
     ("si", 40, 1.5), ("di", 40, 1.5), ("dubins", 40, 1.5), ("si", 3, 0.5), ("di", 400, 7.0)])
+@pytest.mark.slow
 def test_graph_matches_brute_force_neighbour_search(name, n_agents, area_size):
     env = get_env(name)
     params = dataclasses.replace(env.params, area_size=area_size)
@@ -79,6 +80,7 @@ def test_graph_matches_brute_force_neighbour_search(name, n_agents, area_size):
     assert graph.edge_mask[:, k].all()
 
 
+@pytest.mark.slow
 def test_graph_features_are_differentiable_in_agent_states():
     env = get_env("dubins")
     params = dataclasses.replace(env.params, max_neighbours=4)

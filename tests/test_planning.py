@@ -38,6 +38,7 @@ def spec():
 
 @pytest.mark.parametrize("kind", ["gnn-ode", "ode"])
 @pytest.mark.parametrize("env_name", ["si", "dubins"])
+@pytest.mark.slow
 def test_plan_shapes_for_any_number_of_agents(kind, env_name):
     env = get_env(env_name)
     params = planning_params(env)
@@ -69,6 +70,7 @@ def test_ode_steps_follow_the_recurrence():
     assert float(jnp.max(jnp.abs(plan[:, 1:] - plan[:, :-1]))) > 0.1
 
 
+@pytest.mark.slow
 def test_gnn_ode_plans_depend_on_the_neighbours():
     env = get_env("si")
     params = planning_params(env)
@@ -218,6 +220,7 @@ def test_achievability_is_zero_for_a_plan_that_is_already_followed(kind):
 
 
 @pytest.mark.parametrize("kind", ["paper", "code"])
+@pytest.mark.slow
 def test_loss_gradients_are_finite_and_match_finite_differences(spec, kind):
     env = get_env("dubins")
     params = planning_params(env)
@@ -267,6 +270,7 @@ def test_loss_gradients_are_finite_and_match_finite_differences(spec, kind):
     np.testing.assert_allclose(analytic, numeric, rtol=1e-4, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_a_few_training_steps_lower_the_loss(spec):
     env = get_env("si")
     controller, controller_weights = get_controller("nominal", env)
@@ -283,6 +287,7 @@ def test_a_few_training_steps_lower_the_loss(spec):
     assert float(metrics["robustness_exact"]) > -1.0
 
 
+@pytest.mark.slow
 def test_extra_agent_counts_add_their_loss_with_as_many_agents_in_all(spec):
     env = get_env("si")
     controller, controller_weights = get_controller("nominal", env)
@@ -323,6 +328,7 @@ def test_extra_agent_counts_add_their_loss_with_as_many_agents_in_all(spec):
         PlannerTrainConfig(also_n_agents=(0,))
 
 
+@pytest.mark.slow
 def test_separation_ramp_starts_at_zero_weight_and_reaches_the_full_weight(spec):
     env = get_env("si")
     controller, controller_weights = get_controller("nominal", env)

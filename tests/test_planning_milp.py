@@ -86,6 +86,7 @@ def spec_plans():
 
 
 @pytest.mark.parametrize("path", SPECS, ids=[p.stem for p in SPECS])
+@pytest.mark.slow
 def test_rho_is_the_exact_robustness_on_every_spec(path, spec_plans, x64):
     spec, starts, solutions = spec_plans(path)
     for start, solution in zip(starts, solutions):
@@ -283,6 +284,7 @@ def random_spec(rng) -> s.Spec:
     return parse_spec("\n".join(lines) + "\n")
 
 
+@pytest.mark.slow
 def test_rho_is_the_exact_robustness_on_random_formulas(x64):
     rng = np.random.default_rng(20240617)
     kinds = {"finite": 0, "+inf": 0, "-inf": 0}

@@ -5,6 +5,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from mastl_cli.control import NominalController
 from mastl_cli.dsl import parse_spec
@@ -172,6 +173,7 @@ def test_metrics_count_episode_agent_pairs():
     assert summary.ttr == 10.0 and summary.pairs == 2
 
 
+@pytest.mark.slow
 def test_rollout_is_deterministic_and_vmaps_over_seeds():
     env = get_env("dubins")
     params = dataclasses.replace(env.params, n_obstacles=3)

@@ -144,6 +144,7 @@ def random_batch(gen, length: int, regions) -> np.ndarray:
         BATCH + (length, 2))
 
 
+@pytest.mark.slow
 def test_exact_robustness_matches_rtamt(x64, formula_generator):
     gen = formula_generator(seed=20240617, lowers=LOWERS, widths=WIDTHS)
     worst_rtamt = worst_reference = 0.0
@@ -206,6 +207,7 @@ def _operators(formula: s.Formula, found: set) -> set:
     return found
 
 
+@pytest.mark.slow
 def test_format_formula_round_trips_and_generator_covers_every_operator(formula_generator):
     """format_formula prints the checked formula back to spec text that parses to it; the
     same 1000 formulas as the rtamt test use every operator, bound and region kind."""
@@ -229,6 +231,7 @@ def test_format_formula_round_trips_and_generator_covers_every_operator(formula_
 # ---------------------------------------------------------------------------------------------
 # 2. Brute-force reference where rtamt cannot go: length-1 traces and batch shapes
 # ---------------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_length_one_traces_match_reference(x64, formula_generator):
     gen = formula_generator(seed=7, lowers=LOWERS, widths=WIDTHS)
     for index in range(15):
@@ -294,6 +297,7 @@ def _compiled(text: str):
 
 
 @pytest.mark.parametrize("text", TRANSFORM_FORMULAS[1:3])
+@pytest.mark.slow
 def test_jit_and_vmap_match_eager(x64, text):
     compiled = _compiled(text)
     rng = np.random.default_rng(5)
@@ -317,6 +321,7 @@ def test_exact_gradient_picks_the_maximising_step(x64):
     assert float(compiled.robustness(traj)) == 3.0 - 0.5 - 0.5
 
 
+@pytest.mark.slow
 def test_jit_vmap_grad_and_no_recompilation(x64):
     compiled = _compiled(TRANSFORM_FORMULAS[2])  # until with a lower bound, always, implies
     traces = {"exact": 0, "smooth": 0}

@@ -42,6 +42,7 @@ def over_temperatures(function, temperatures, dtype=jnp.float64):
 # ---------------------------------------------------------------------------------------------
 # 4. logsumexp stays within smooth_error_bound / tau; softmax converges
 # ---------------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_logsumexp_within_error_bound(x64, formula_generator):
     gen = formula_generator(seed=404, unbounded=False, lowers=LOWERS, widths=WIDTHS)
     worst = np.zeros(len(TEMPERATURES))  # max |smooth - exact| per temperature
@@ -135,6 +136,7 @@ def _assert_gradients(label: str, analytic, fd, usable, report: list):
 
 
 @pytest.mark.parametrize("operator", OPERATORS)
+@pytest.mark.slow
 def test_gradients_match_finite_differences_random(x64, formula_generator, operator):
     gen = formula_generator(seed=505, constants=False, lowers=LOWERS, widths=WIDTHS)
     rng = np.random.default_rng(506)
@@ -178,6 +180,7 @@ def test_logsumexp_bound_is_attained_on_ties(x64, text, count):
 
 
 @pytest.mark.parametrize("path", SPECS, ids=lambda p: p.stem)
+@pytest.mark.slow
 def test_paper_specs_converge_and_match_finite_differences(x64, path):
     """One jitted function per spec gives, at a traced temperature, the exact robustness, both
     smooth robustnesses and the logsumexp directional derivative (forward mode): convergence on
@@ -290,6 +293,7 @@ def edge_trajectories(length: int) -> np.ndarray:
 
 
 @pytest.mark.parametrize("dtype,length", [("float64", 1), ("float32", 5)])
+@pytest.mark.slow
 def test_smooth_values_and_gradients_are_finite(dtype, length):
     formulas = [compile_spec(parse_spec(EDGE_HEADER + f"spec = {text}\n"))
                 for text in EDGE_FORMULAS]
