@@ -331,10 +331,19 @@ def formula_generator():
     return FormulaGenerator
 
 
+# The longest groups (about 1-2.5 min each on two busy cores), started first so that the two
+# workers finish together.
+LONGEST_FIRST = ("tiny-models", "tests.test_planning", "tests.test_stl_robustness",
+                 "tests.test_control_gcbf", "tests.test_stl_smooth")
+
+
 def pytest_collection_modifyitems(config, items):
     """Under pytest-xdist's --dist loadgroup, each module runs on one worker, so module- and
     session-scoped fixtures are built once; the modules that share the tiny trained models
-    share one group."""
+    share one group. The longest groups go first; the order within a module is kept."""
     for item in items:
         if item.get_closest_marker("xdist_group") is None:
             item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+    group = lambda item: item.get_closest_marker("xdist_group").args[0]
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(group(item), len(rank)))
