@@ -258,12 +258,9 @@ def test_loss_gradients_are_finite_and_match_finite_differences(spec, kind):
                                 interval=5, kind=kind, temperature=3.0, operator="softmax",
                                 lambda_stl=0.5, lambda_ach=10.0).total
 
-        # compiled without backend optimisation, which in jaxlib 0.10.2 miscompiles this
-        # gradient (softmax operator, two batch axes; bench/notes/2026-12-16-xla-softmax-
-        # gradient.md); this build agrees with the eager gradient
-        grad64 = jax.jit(jax.grad(loss64)).lower(weights64).compile(
-            compiler_options={"xla_backend_optimization_level": 0})
-        grads64 = grad64(weights64)
+        # jitted as training jits it (this caught a miscompiled softmax gradient: bench/notes/
+        # 2026-12-16-xla-softmax-gradient.md)
+        grads64 = jax.jit(jax.grad(loss64))(weights64)
         analytic = sum(float(jnp.vdot(g, d)) for g, d in zip(jax.tree.leaves(grads64),
                                                              jax.tree.leaves(direction)))
         h = 1e-6

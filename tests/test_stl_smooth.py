@@ -323,3 +323,26 @@ def test_smooth_values_and_gradients_are_finite(dtype, length):
                 assert not bad.any(), (operator, tau, np.argwhere(bad)[:5])
             # true sits at +BIG (less a log term), false at -BIG: beyond any reachable value
             assert (np.asarray(result["logsumexp"][0][0]) > BIG / 2).all()
+
+
+@pytest.mark.parametrize("operator", OPERATORS)
+@pytest.mark.slow
+def test_jitted_gradients_equal_eager_ones_with_several_batch_axes(x64, operator):
+    """Training jits the gradient of trajectories [episodes, agents, T + 1, 2]. jaxlib 0.10.2's
+    optimising CPU backend got softmax's wrong on such shapes (by 30 % here) until the
+    robustness went through one batch axis (bench/notes/2026-12-16-xla-softmax-gradient.md).
+    """
+    spec = parse_spec("plan length = 4, interval = 1\n"
+                      "region A = box(center=(0, 0), size=1.0)\n"
+                      "spec = eventually[0, 2] (x >= 1 and y >= 0) and eventually[2, 4] in(A)\n")
+    compiled = compile_spec(spec)
+    rng = np.random.default_rng(0)
+    for shape in ((2, 4, 5, 2), (3, 2, 4, 5, 2), (5, 2)):
+        trajectory = jnp.asarray(rng.uniform(-1.0, 3.0, shape))
+
+        def loss(p):
+            return jnp.sum(jnp.sin(compiled.robustness(p, temperature=3.0, operator=operator)))
+
+        eager, jitted = jax.grad(loss)(trajectory), jax.jit(jax.grad(loss))(trajectory)
+        assert jitted.shape == shape
+        np.testing.assert_allclose(jitted, eager, rtol=1e-9, atol=1e-12)

@@ -290,7 +290,12 @@ class CompiledSpec:
         if position.ndim < 2 or position.shape[-1] != 2 or position.shape[-2] < 1:
             raise TraceError(f"a trajectory must have shape [..., time, 2] with time >= 1; "
                              f"got {tuple(position.shape)}")
-        return _trace(self.formula, position, _semantics(temperature, operator, position.dtype))
+        # one batch axis inside: with several, jaxlib 0.10.2's optimising CPU backend
+        # miscompiles the softmax gradient (bench/notes/2026-12-16-xla-softmax-gradient.md)
+        batch = position.shape[:-2]
+        flat = position.reshape((-1,) + position.shape[-2:])
+        values = _trace(self.formula, flat, _semantics(temperature, operator, position.dtype))
+        return values.reshape(batch + values.shape[-1:])
 
     def robustness(self, trajectory, temperature=None,
                    operator: SmoothOperator = "logsumexp"):
