@@ -1,4 +1,6 @@
-"""Shared test helpers: a seeded random STL formula generator and random traces.
+"""Shared test helpers: a seeded random STL formula generator and random traces, the tiny
+trained models the CLI tests share, and the run's set-up (a JAX compilation cache, and the
+xdist groups that keep each module on one worker, longest first).
 
 The generator emits one random formula twice: as mastl spec text (parsed by
 mastl_cli.dsl.parse_spec) and as rtamt specification text with the same meaning, so the two
