@@ -16,6 +16,7 @@ CSVs; `--check` only says which are out of date. So the document's numbers are t
 from __future__ import annotations
 
 import csv
+import functools
 import re
 import shlex
 from pathlib import Path
@@ -164,6 +165,7 @@ def regenerate(text: str) -> tuple[str, list[str]]:
     return BLOCK.sub(rebuild, text), changed
 
 
+@functools.cache
 def _horizons() -> dict[str, int]:
     """The evaluation horizon 5 k T of each shipped spec, by its file's stem."""
     from mastl_cli.dsl import load_spec

@@ -17,6 +17,9 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+from typer.testing import CliRunner
+
+from mastl_cli.cli.app import app
 
 # A window bound beyond every test trace (at most 25 steps): rtamt has no `inf`, so an
 # unbounded upper bound is written as this, and the constants true / false become empty
@@ -274,10 +277,7 @@ TINY_MODELS = pytest.mark.xdist_group("tiny-models")
 
 
 def invoke(*args):
-    from typer.testing import CliRunner
-
-    from mastl_cli.cli.app import app
-
+    """`mastl ARGS...` through typer's CliRunner (arguments may be paths or numbers)."""
     return CliRunner().invoke(app, [str(a) for a in args])
 
 

@@ -4,19 +4,11 @@ import json
 from pathlib import Path
 
 import pytest
-from typer.testing import CliRunner
 
 from mastl_cli import __version__
-from mastl_cli.cli.app import app
+from tests.conftest import invoke
 
 SPECS = Path(__file__).resolve().parent.parent / "specs"
-runner = CliRunner()
-
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
-
-
 def test_version_and_help():
     result = invoke("--version")
     assert result.exit_code == 0 and result.stdout.strip() == f"mastl {__version__}"

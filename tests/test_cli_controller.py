@@ -3,18 +3,9 @@
 import json
 
 import pytest
-from typer.testing import CliRunner
 
-from mastl_cli.cli.app import app
 from mastl_cli.io.plan_json import plan_to_json
-from tests.conftest import TINY_MODELS
-
-runner = CliRunner()
-
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
-
+from tests.conftest import TINY_MODELS, invoke
 
 pytestmark = [TINY_MODELS, pytest.mark.slow]
 

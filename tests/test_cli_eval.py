@@ -5,18 +5,9 @@ import sys
 import textwrap
 
 import pytest
-from typer.testing import CliRunner
 
-from mastl_cli.cli.app import app
 from mastl_cli.io.eval_csv import EPISODE_COLUMNS, read_episodes
-from tests.conftest import TINY_MODELS
-
-runner = CliRunner()
-
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
-
+from tests.conftest import TINY_MODELS, invoke
 
 pytestmark = [TINY_MODELS, pytest.mark.slow]
 

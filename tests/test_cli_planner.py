@@ -5,7 +5,6 @@ import json
 import jax
 import numpy as np
 import pytest
-from typer.testing import CliRunner
 
 from mastl_cli.cli.app import app
 from mastl_cli.control import get_controller
@@ -15,14 +14,7 @@ from mastl_cli.io.checkpoint import load_checkpoint
 from mastl_cli.nn.gnn import GnnConfig
 from mastl_cli.planning.planner import PlannerConfig
 from mastl_cli.planning.train_planner import PlannerTrainConfig, run_planner_training
-from tests.conftest import TINY_MODELS, TINY_SPEC
-
-runner = CliRunner()
-
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
-
+from tests.conftest import TINY_MODELS, TINY_SPEC, invoke
 
 pytestmark = [TINY_MODELS, pytest.mark.slow]
 

@@ -9,16 +9,12 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 from PIL import Image
-from typer.testing import CliRunner
 
-from mastl_cli.cli.app import app
 from mastl_cli.envs import get_env
 from mastl_cli.io.plan_json import Plan, plan_to_dict, plan_to_json
+from tests.conftest import invoke
 
 ROOT = Path(__file__).resolve().parent.parent
-runner = CliRunner()
-
-
 def make_plan(env_name="si", n=3, seed=0, length=None, obstacles=0) -> Plan:
     """A plan whose waypoints walk each agent through A, B, C of specs/seq.stl."""
     import dataclasses
@@ -46,10 +42,6 @@ def plan_file(tmp_path_factory):
     path = tmp_path_factory.mktemp("plans") / "plan.json"
     path.write_text(plan_to_json(make_plan("dubins", n=3, obstacles=2)))
     return path
-
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
 
 
 @pytest.mark.slow
