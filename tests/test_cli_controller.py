@@ -33,9 +33,24 @@ def test_eval_controller_json_keys(checkpoint):
                         "--max-steps", "40", "--json", *extra)
         assert result.exit_code == 0, result.output
         data = json.loads(result.stdout)
-        for key in ("safety_rate", "finish_rate", "success_rate"):
+        for key in ("safety_rate", "finish_rate", "success_rate", "finish_ever_rate",
+                    "deadlock_rate"):
             assert 0.0 <= data[key] <= 1.0
+        assert data["finish_ever_rate"] >= data["finish_rate"]
+        assert 0.0 < data["min_distance_p5"] <= 0.5 and data["goals"] == "random"
     assert data["controller"] == "cbf-qp"
+
+
+def test_eval_controller_crowd_test_puts_goals_in_the_regions():
+    result = invoke("eval-controller", "--env", "si", "--controller", "nominal", "--n", "16",
+                    "--area", "4", "--obstacles", "0", "--seeds", "2", "--max-steps", "600",
+                    "--goals", "regions", "--json")
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.stdout)
+    # the nominal controller reaches every goal, and crowded goals make it collide
+    assert data["goals"] == "regions" and data["finish_rate"] == 1.0 and data["safety_rate"] < 1
+    result = invoke("eval-controller", "--env", "si", "--goals", "boxes", "--seeds", "1")
+    assert result.exit_code == 2 and "--goals must be one of random, regions" in result.stderr
 
 
 def test_wrong_env_and_bad_resume_are_one_sentence(checkpoint):

@@ -100,14 +100,14 @@ def test_cells_shard_over_two_devices_with_equal_results(setup, tmp_path):
         read_episodes(single))
 
 
-def test_yielding_finished_agents_are_recorded_and_resume_refuses_another_setting(
+def test_yielding_finished_agents_are_the_default_and_resume_refuses_another_setting(
         setup, tiny_models):
     root, _ = setup
     out = root / "yield"
     base = ["eval", "--env", "si", "--spec", tiny_models.spec, "--n", "2", "--seeds", "1",
             "--planner", "gnn-ode", "--planner-root", tiny_models.planner_root, "--no-plots"]
     gcbf = ["--controller-checkpoint", tiny_models.controller]
-    result = invoke(*base, *gcbf, "--finished-agents", "yield", "--out", out)
+    result = invoke(*base, *gcbf, "--out", out)
     assert result.exit_code == 0, result.output
     rows = read_episodes(out / "episodes.csv")
     assert [(r.finished_agents, r.controller) for r in rows] == [("yield", "gcbf+")]
@@ -120,5 +120,5 @@ def test_yielding_finished_agents_are_recorded_and_resume_refuses_another_settin
         assert "choose another --out" in result.stderr
         assert (out / "episodes.csv").read_text() == before
     result = invoke(*base, *gcbf, "--finished-agents", "sideways", "--out", root / "bad")
-    assert result.exit_code == 2 and "stop, yield" in result.stderr
+    assert result.exit_code == 2 and "yield, stop" in result.stderr
     assert not (root / "bad").exists()

@@ -99,7 +99,7 @@ def test_finished_agents_stop_or_keep_station(plan_file, tmp_path):
     # the controller goes on steering a yielding agent to the waypoint it reached within r_goal
     assert motion["yield"] and max(motion["yield"]) > 0.01
     result = invoke("simulate", plan_file, "--finished-agents", "park")
-    assert result.exit_code == 2 and "stop, yield" in result.stderr
+    assert result.exit_code == 2 and "yield, stop" in result.stderr
 
 
 def test_simulate_is_deterministic(plan_file):

@@ -54,3 +54,37 @@ def test_reset_rejects_teams_that_do_not_fit():
         env.reset(jax.random.PRNGKey(0), env.params, env.params.max_agents + 1)
     with pytest.raises(EnvConfigError, match="n_agents"):
         env.reset(jax.random.PRNGKey(0), env.params, 0)
+
+
+def test_goals_in_regions_fill_the_four_boxes_alike_and_stay_apart():
+    from mastl_cli.envs.world import GOAL_REGION_CENTRES, GOAL_REGION_SIDE
+
+    env = get_env("di")
+    params = env.params
+    n_agents = params.max_agents_in_regions  # the fullest team it accepts
+    separation = 4 * params.agent_radius
+    states = jax.jit(jax.vmap(lambda key: env.reset(key, params, n_agents, goals="regions")))(
+        jax.random.split(jax.random.PRNGKey(0), 8))
+    goals = np.asarray(states.goals)
+    centres = np.asarray(GOAL_REGION_CENTRES)
+    offsets = np.abs(goals[:, :, None, :] - centres)  # [episode, agent, box, 2]
+    inside = np.all(offsets <= GOAL_REGION_SIDE / 2, axis=-1)
+    assert np.all(inside.sum(axis=-1) == 1)  # in exactly one box: the boxes do not overlap
+    counts = inside.sum(axis=(0, 1))
+    assert counts.sum() == 8 * n_agents and counts.min() > 0.2 * counts.sum()
+    for episode in goals:
+        gaps = np.linalg.norm(episode[:, None] - episode[None], axis=-1)
+        assert gaps[~np.eye(n_agents, dtype=bool)].min() >= separation
+    starts = np.asarray(states.agents[..., :2])
+    assert np.all((starts >= 0) & (starts <= params.area_size))
+
+
+def test_random_goals_are_the_default_and_bad_modes_are_refused():
+    env = get_env("si")
+    key = jax.random.PRNGKey(5)
+    default, random = env.reset(key, env.params, 6), env.reset(key, env.params, 6, goals="random")
+    np.testing.assert_array_equal(default.goals, random.goals)
+    with pytest.raises(EnvConfigError, match="regions"):
+        env.reset(key, env.params, 6, goals="boxes")
+    with pytest.raises(EnvConfigError, match="goals in regions"):
+        env.reset(key, env.params, env.params.max_agents_in_regions + 1, goals="regions")

@@ -195,7 +195,8 @@ def test_finished_agents_stop():
     env = get_env("di")
     waypoints = np.array([[[1.0, 1.0], [1.2, 1.0]]])
     states, wps = episode([[1.0, 1.0]], waypoints, env)
-    rollout = simulate(env, env.params, states, wps, 5, NominalController(env), record=True)
+    rollout = simulate(env, env.params, states, wps, 5, NominalController(env), record=True,
+                       config=FollowConfig(finished_agents="stop"))
     agents = np.asarray(rollout.records.agents[0, :, 0])
     finish = int(rollout.final.reach_step[0, 0, -1])
     assert finish > 0

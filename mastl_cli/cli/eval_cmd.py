@@ -50,10 +50,10 @@ def eval_command(
         None, "--controller-checkpoint", metavar="DIR",
         help="GCBF+ controller (default: the one shipped for ENV)."),
     finished_agents: str = typer.Option(
-        "stop", "--finished-agents", metavar="MODE",
-        help="What an agent does once it has finished its plan: stop (it stands where it "
-             "is) or yield (the controller holds it at its last waypoint, so it gives way "
-             "to the others)."),
+        "yield", "--finished-agents", metavar="MODE",
+        help="What an agent does once it has finished its plan: yield (the default, as the "
+             "paper's code does: the controller holds it at its last waypoint, so it gives "
+             "way to the others) or stop (it stands where it is)."),
     planner_root: Optional[Path] = typer.Option(
         None, "--planner-root", metavar="DIR",
         help="Learned planners from DIR/SPEC/ENV/PLANNER (default: the shipped "

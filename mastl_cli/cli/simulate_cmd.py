@@ -39,17 +39,18 @@ def simulate_command(
     every: int = typer.Option(1, "--every", metavar="S",
                               help="Write every S-th step to the MCAP file."),
     finished_agents: str = typer.Option(
-        "stop", "--finished-agents", metavar="MODE",
-        help="What an agent does once it has finished its plan: stop (it stands where it "
-             "is) or yield (the controller holds it at its last waypoint, so it gives way "
-             "to the others)."),
+        "yield", "--finished-agents", metavar="MODE",
+        help="What an agent does once it has finished its plan: yield (the default, as the "
+             "paper's code does: the controller holds it at its last waypoint, so it gives "
+             "way to the others) or stop (it stands where it is)."),
 ):
     """Run a plan with a controller in closed loop and print finish, safety and success rates
     and time-to-reach (ttr), as the paper defines them.
 
     Agents follow their waypoints asynchronously: an agent moves on from waypoint t' once it
-    is within the goal radius of it at a step >= k (t'+1); after its last waypoint it stops
-    (or, with --finished-agents yield, keeps station there and gives way).
+    is within the goal radius of it at a step >= k (t'+1); after its last waypoint it keeps
+    station there and gives way, as the paper's code does (or, with --finished-agents stop,
+    stands where it is).
     """
     from mastl_cli.cli.outputs import check_writable
     from mastl_cli.errors import MastlError

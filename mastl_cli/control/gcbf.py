@@ -199,17 +199,11 @@ def _loss_terms(weights: dict, target_cbf: dict, state: EnvState, safe: Array, u
     h_dot = (h_next - h) / params.dt
     condition = h_dot + config.alpha * h
 
-    # the QP label: each agent alone, linearising the target CBF in its own action at u_ref
-    def target_after(step_actions):
-        return cbf_values(target_cbf, env.graph(env.step(state, step_actions, params), params))
-
-    h_target = cbf_values(target_cbf, graph)
-    h_target_next, pullback = jax.vjp(target_after, u_ref)
+    # the QP label: each agent alone, linearising the target CBF in its own action at u_ref,
+    # with the one backward pass that gcbf+qp uses at run time
+    gain, offset = own_barrier_condition(target_cbf, state, u_ref, env, params, config.alpha,
+                                         graph)
     n_agents = h.shape[0]
-    (jacobian,) = jax.vmap(pullback)(jnp.eye(n_agents, dtype=h.dtype))  # [N out, N in, A]
-    gain = jacobian[jnp.arange(n_agents), jnp.arange(n_agents)] / params.dt
-    offset = (h_target_next - h_target) / params.dt + config.alpha * h_target \
-        - jnp.sum(gain * u_ref, axis=-1)
     limit = env.action_limit(params)
     u_qp = jax.lax.stop_gradient(project_one_halfspace(u_ref, gain, offset,
                                                        config.qp_slack_weight, -limit, limit))

@@ -14,10 +14,10 @@ from mastl_cli.envs.obstacles import Obstacles, sample_obstacles, signed_distanc
 from mastl_cli.envs.registry import ENVS, Env, get_env
 from mastl_cli.envs.safety import is_unsafe, min_agent_distance, min_obstacle_distance
 from mastl_cli.envs.single_integrator import SingleIntegratorParams
-from mastl_cli.envs.world import EnvConfigError, EnvState, WorldParams
+from mastl_cli.envs.world import GOAL_MODES, EnvConfigError, EnvState, WorldParams
 
 __all__ = [
-    "AGENT", "ENVS", "GOAL", "LIDAR_HIT", "N_NODE_TYPES", "DoubleIntegratorParams",
+    "AGENT", "ENVS", "GOAL", "GOAL_MODES", "LIDAR_HIT", "N_NODE_TYPES", "DoubleIntegratorParams",
     "DubinsCarParams", "Env", "EnvConfigError", "EnvState", "Graph", "LidarScan", "Neighbours",
     "Obstacles", "SingleIntegratorParams", "WorldParams", "build_graph", "get_env", "is_unsafe",
     "lidar_scan", "min_agent_distance", "min_obstacle_distance", "nearest_neighbours",

@@ -33,9 +33,10 @@ class Env:
         return len(self.state_names)
 
     def reset(self, key: Array, params: WorldParams, n_agents: int,
-              obstacles: Obstacles | None = None) -> EnvState:
-        """`n_agents` is static; obstacles are sampled from `params` unless given."""
-        return sample_env_state(key, params, n_agents, self.state_dim, obstacles)
+              obstacles: Obstacles | None = None, goals: str = "random") -> EnvState:
+        """`n_agents` and `goals` (world.GOAL_MODES) are static; obstacles are sampled from
+        `params` unless given."""
+        return sample_env_state(key, params, n_agents, self.state_dim, obstacles, goals)
 
     def step(self, state: EnvState, action: Array, params: WorldParams) -> EnvState:
         """Advance all agents by dt; actions are clipped to the env's limits first."""

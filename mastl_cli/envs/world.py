@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -16,6 +16,12 @@ from mastl_cli.errors import MastlError
 # Bounds the rejection loop so a vmapped reset can never hang; with the room check in
 # `sample_env_state` a point is accepted after a handful of draws, far below this.
 MAX_DRAWS_PER_POINT = 10_000
+
+# How goals are drawn: "random" uniformly over the area (GCBF+'s test); "regions" uniformly in
+# one of the paper's four 1 m boxes, the box drawn uniformly, so that agents crowd them.
+GOAL_MODES = ("random", "regions")
+GOAL_REGION_CENTRES = ((0.0, 0.0), (2.0, 2.0), (2.0, 0.0), (0.0, 2.0))
+GOAL_REGION_SIDE = 1.0
 
 
 class EnvConfigError(MastlError):
@@ -67,6 +73,15 @@ class WorldParams:
         coverage, and at 30 % a draw is still accepted within a few tries (area 4: 152)."""
         return int(0.3 * self.area_size**2 / (math.pi * (self.start_separation / 2) ** 2))
 
+    @property
+    def max_agents_in_regions(self) -> int:
+        """Largest team whose goals we place in the goal regions: a goal centre may lie anywhere
+        in its box, so a box offers (side + start_separation)^2 to the discs, and with the box
+        redrawn on each draw the four fill alike; at 40 % coverage a draw is still accepted
+        within a few tries (73 agents)."""
+        room = len(GOAL_REGION_CENTRES) * (GOAL_REGION_SIDE + self.start_separation) ** 2
+        return int(0.4 * room / (math.pi * (self.start_separation / 2) ** 2))
+
 
 class EnvState(NamedTuple):
     agents: Array  # [N, state_dim]; columns 0 and 1 are the position
@@ -75,13 +90,17 @@ class EnvState(NamedTuple):
 
 
 def sample_env_state(key: Array, params: WorldParams, n_agents: int, state_dim: int,
-                     obstacles: Obstacles | None = None) -> EnvState:
+                     obstacles: Obstacles | None = None, goals: str = "random") -> EnvState:
     """A fresh episode: obstacles (sampled unless given), agents at rest on start positions, goals.
 
     Starts are at least `start_separation` apart from each other, goals likewise, and both are at
-    least `start_separation` from every obstacle and inside [0, area_size]^2. A start may sit
-    near another agent's goal. `n_agents` and `state_dim` must be static under jit.
+    least `start_separation` from every obstacle. Starts lie inside [0, area_size]^2; goals too
+    with `goals="random"`, or in the goal regions with `goals="regions"` (GOAL_MODES). A start
+    may sit near another agent's goal. `n_agents`, `state_dim` and `goals` must be static under
+    jit.
     """
+    if goals not in GOAL_MODES:
+        raise EnvConfigError(f"goals must be one of {', '.join(GOAL_MODES)}, got {goals!r}.")
     if n_agents < 1:
         raise EnvConfigError(f"n_agents must be at least 1, got {n_agents}.")
     if n_agents > params.max_agents:
@@ -89,21 +108,41 @@ def sample_env_state(key: Array, params: WorldParams, n_agents: int, state_dim: 
             f"{n_agents} agents do not fit {params.start_separation:g} apart in a "
             f"{params.area_size:g} x {params.area_size:g} area; use at most {params.max_agents} "
             f"agents or a larger area_size.")
+    if goals == "regions" and n_agents > params.max_agents_in_regions:
+        raise EnvConfigError(
+            f"{n_agents} goals do not fit {params.start_separation:g} apart in the "
+            f"{len(GOAL_REGION_CENTRES)} goal regions; use at most "
+            f"{params.max_agents_in_regions} agents with goals in regions.")
     obstacle_key, start_key, goal_key = jax.random.split(key, 3)
     if obstacles is None:
         obstacles = sample_obstacles(obstacle_key, params.n_obstacles, params.area_size,
                                      params.obstacle_side_range)
-    starts = _sample_spread_points(start_key, n_agents, params, obstacles)
-    goals = _sample_spread_points(goal_key, n_agents, params, obstacles)
+    starts = _sample_spread_points(start_key, n_agents, params, obstacles, _uniform_in_area)
+    goal_draw = _uniform_in_area if goals == "random" else _uniform_in_a_region
+    goal_positions = _sample_spread_points(goal_key, n_agents, params, obstacles, goal_draw)
     rest = jnp.zeros((n_agents, state_dim - 2), dtype=starts.dtype)
-    return EnvState(agents=jnp.concatenate([starts, rest], axis=1), goals=goals,
+    return EnvState(agents=jnp.concatenate([starts, rest], axis=1), goals=goal_positions,
                     obstacles=obstacles)
 
 
+def _uniform_in_area(key: Array, params: WorldParams) -> Array:
+    return jax.random.uniform(key, (2,), minval=0.0, maxval=params.area_size)
+
+
+def _uniform_in_a_region(key: Array, params: WorldParams) -> Array:
+    box_key, point_key = jax.random.split(key)
+    centre = jnp.asarray(GOAL_REGION_CENTRES)[
+        jax.random.randint(box_key, (), 0, len(GOAL_REGION_CENTRES))]
+    half = GOAL_REGION_SIDE / 2
+    return centre + jax.random.uniform(point_key, (2,), minval=-half, maxval=half)
+
+
 def _sample_spread_points(key: Array, n_points: int, params: WorldParams,
-                          obstacles: Obstacles) -> Array:
-    """Random sequential placement: point i is redrawn until it is far from points 0..i-1 and
-    from the obstacles (if MAX_DRAWS_PER_POINT runs out, the last draw is kept)."""
+                          obstacles: Obstacles,
+                          draw_point: Callable[[Array, WorldParams], Array]) -> Array:
+    """Random sequential placement: point i is redrawn (all of it, region included) until it is
+    far from points 0..i-1 and from the obstacles (if MAX_DRAWS_PER_POINT runs out, the last
+    draw is kept)."""
     min_gap = params.start_separation
     slots = jnp.arange(n_points)
 
@@ -116,10 +155,8 @@ def _sample_spread_points(key: Array, n_points: int, params: WorldParams,
     def place(index: Array, points: Array) -> Array:
         def draw(loop):
             _, draws, draw_key = loop
-            draw_key, uniform_key = jax.random.split(draw_key)
-            candidate = jax.random.uniform(uniform_key, (2,), minval=0.0,
-                                           maxval=params.area_size)
-            return candidate, draws + 1, draw_key
+            draw_key, point_key = jax.random.split(draw_key)
+            return draw_point(point_key, params), draws + 1, draw_key
 
         def rejected(loop):
             candidate, draws, _ = loop

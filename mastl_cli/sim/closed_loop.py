@@ -5,9 +5,9 @@ t'+1 once it is within `goal_radius` of waypoint t' at a global step t >= k (t' 
 waypoint t' records the step and the agent's position. After the last waypoint the agent has
 finished: it stays in the others' graphs and its own safety no longer counts (the paper's
 evaluation details). What it does then is `FollowConfig.finished_agents`:
-- "stop": it stops where it is, an obstacle that the others must steer round;
-- "yield": the controller keeps it at its last waypoint, as GCBF+ keeps an agent at its goal,
-  so it gives way to the others and comes back.
+- "yield" (the default, the paper's code's behaviour): the controller keeps it at its last
+  waypoint, as GCBF+ keeps an agent at its goal, so it gives way to the others and comes back;
+- "stop": it stops where it is, an obstacle that the others must steer round.
 
 One episode is a fixed-shape lax.scan over steps; `simulate` vmaps it over episodes and runs it
 in equal chunks (one compilation) so that a caller can show progress between chunks.
@@ -26,7 +26,7 @@ from jax import Array
 from mastl_cli.envs import Env, EnvState, WorldParams, min_agent_distance, min_obstacle_distance
 from mastl_cli.errors import MastlError
 
-FINISHED_AGENTS = ("stop", "yield")
+FINISHED_AGENTS = ("yield", "stop")
 
 
 @dataclass(frozen=True)
@@ -34,7 +34,7 @@ class FollowConfig:
     goal_radius: float = 0.3  # r_goal of the paper
     horizon_factor: int = 5  # T_h = horizon_factor * k * T, as in the paper's evaluation
     chunk: int = 100  # steps per compiled call (progress granularity)
-    finished_agents: str = "stop"  # FINISHED_AGENTS: what a finished agent does
+    finished_agents: str = "yield"  # FINISHED_AGENTS: what a finished agent does
 
     def __post_init__(self):
         if self.finished_agents not in FINISHED_AGENTS:

@@ -1,8 +1,18 @@
 """The GCBF+ paper's controller test: random starts and goals, a fixed number of steps.
 
 safety:  never closer than 2r to another agent nor than r to an obstacle, over the whole run;
-finish:  within `goal_tolerance` of its goal at the last step;
-success: both. Rates are over (episode, agent) pairs.
+finish:  within `goal_tolerance` of its goal at the last step (finish_ever: at any step, as the
+         GCBF+ code counts it);
+success: both. Rates are over (episode, agent) pairs. Agents that reach their goal stay under
+the controller there, so the others can push them off it.
+
+Two measures of how the controller moves a crowd:
+deadlock_rate:   of the agent-steps in which an agent is not within `goal_tolerance` of its
+                 goal, the share in which it moves slower than `stall_speed` of its speed
+                 limit;
+min_distance_p5: the 5th percentile over (episode, agent) pairs of each agent's closest
+                 approach to another agent during the run (approaches beyond the sensing
+                 radius are not seen; None if most agents never come that close).
 """
 
 from __future__ import annotations
@@ -13,59 +23,101 @@ from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
-from mastl_cli.envs import Env, EnvState, WorldParams, is_unsafe
+from mastl_cli.envs import Env, EnvState, WorldParams, is_unsafe, min_agent_distance
 
 
 @dataclass(frozen=True)
 class GoalReachingConfig:
     max_steps: int = 1024
     goal_tolerance: float = 0.1  # 2 agent radii
+    stall_speed: float = 0.01  # share of the env's speed limit below which an agent stalls
+    goals: str = "random"  # mastl_cli.envs.GOAL_MODES
     chunk: int = 128
+
+
+class Tally(NamedTuple):
+    """What a run accumulates per (episode, agent), [B, N] each."""
+
+    unsafe: Array  # bool: was unsafe at some step
+    reached: Array  # bool: was within goal_tolerance at some step
+    closest: Array  # closest approach to another agent (inf beyond the sensing radius)
+    stalled_steps: Array  # int: steps away from the goal moving slower than the stall speed
+    away_steps: Array  # int: steps away from the goal
 
 
 class GoalReachingResult(NamedTuple):
     safe: Array  # [B, N] bool
-    finished: Array  # [B, N] bool
+    finished: Array  # [B, N] bool: within goal_tolerance at the end
+    finished_ever: Array  # [B, N] bool
+    closest: Array  # [B, N]
+    stalled_steps: Array  # [B, N] int
+    away_steps: Array  # [B, N] int
 
     def rates(self) -> dict:
-        safe, finished = jnp.asarray(self.safe), jnp.asarray(self.finished)
+        safe, finished = np.asarray(self.safe), np.asarray(self.finished)
+        away = int(np.sum(self.away_steps))
+        closest_p5 = float(np.percentile(np.asarray(self.closest), 5))
         return {"safety_rate": float(safe.mean()), "finish_rate": float(finished.mean()),
-                "success_rate": float((safe & finished).mean())}
+                "success_rate": float((safe & finished).mean()),
+                "finish_ever_rate": float(np.asarray(self.finished_ever).mean()),
+                "deadlock_rate": float(np.sum(self.stalled_steps)) / away if away else 0.0,
+                "min_distance_p5": closest_p5 if np.isfinite(closest_p5) else None}
 
 
-@partial(jax.jit, static_argnames=("env", "params", "controller", "steps"))
-def _advance(states: EnvState, unsafe: Array, weights, *, env, params, controller, steps):
-    def one_episode(state, was_unsafe):
+def _tally_step(tally: Tally, state: EnvState, moved: EnvState, params: WorldParams,
+                config: GoalReachingConfig) -> Tally:
+    gap = jnp.linalg.norm(state.agents[:, :2] - state.goals, axis=-1)
+    at_goal = gap < config.goal_tolerance
+    speed = jnp.linalg.norm(moved.agents[:, :2] - state.agents[:, :2], axis=-1) / params.dt
+    stalled = ~at_goal & (speed < config.stall_speed * params.max_speed)
+    return Tally(tally.unsafe | is_unsafe(state, params), tally.reached | at_goal,
+                 jnp.minimum(tally.closest, min_agent_distance(state, params)),
+                 tally.stalled_steps + stalled, tally.away_steps + ~at_goal)
+
+
+@partial(jax.jit, static_argnames=("env", "params", "controller", "steps", "config"))
+def _advance(states: EnvState, tally: Tally, weights, *, env, params, controller, steps,
+             config):
+    def one_episode(state, tally):
         def body(carry, _):
-            state, was_unsafe = carry
+            state, tally = carry
             moved = env.step(state, controller(weights, state, params), params)
-            return (moved, was_unsafe | is_unsafe(state, params)), None
+            return (moved, _tally_step(tally, state, moved, params, config)), None
 
-        (state, was_unsafe), _ = jax.lax.scan(body, (state, was_unsafe), None, length=steps)
-        return state, was_unsafe
+        (state, tally), _ = jax.lax.scan(body, (state, tally), None, length=steps)
+        return state, tally
 
-    return jax.vmap(one_episode)(states, unsafe)
+    return jax.vmap(one_episode)(states, tally)
 
 
 def goal_reaching(env: Env, params: WorldParams, n_agents: int, seeds: Array,
                   controller: Callable, weights=None,
                   config: GoalReachingConfig = GoalReachingConfig(),
                   on_progress: Callable[[int, int], None] | None = None) -> GoalReachingResult:
-    """Episodes from env.reset(PRNGKey(seed)) for each seed, run to config.max_steps."""
-    states = jax.vmap(lambda seed: env.reset(jax.random.PRNGKey(seed), params, n_agents))(
-        jnp.asarray(seeds))
-    unsafe = jnp.zeros(states.goals.shape[:2], bool)
+    """Episodes from env.reset(PRNGKey(seed), goals=config.goals) for each seed, run to
+    config.max_steps."""
+    states = jax.vmap(lambda seed: env.reset(jax.random.PRNGKey(seed), params, n_agents,
+                                             goals=config.goals))(jnp.asarray(seeds))
+    shape = states.goals.shape[:2]
+    tally = Tally(jnp.zeros(shape, bool), jnp.zeros(shape, bool), jnp.full(shape, jnp.inf),
+                  jnp.zeros(shape, jnp.int32), jnp.zeros(shape, jnp.int32))
     done = 0
     while done < config.max_steps:
         steps = min(config.chunk, config.max_steps - done)
-        states, unsafe = _advance(states, unsafe, weights, env=env, params=params,
-                                  controller=controller, steps=steps)
+        states, tally = _advance(states, tally, weights, env=env, params=params,
+                                 controller=controller, steps=steps, config=config)
         done += steps
         if on_progress is not None:
-            jax.block_until_ready(unsafe)
+            jax.block_until_ready(tally)
             on_progress(done, config.max_steps)
     final_unsafe = jax.vmap(lambda s: is_unsafe(s, params))(states)
+    final_closest = jax.vmap(lambda s: min_agent_distance(s, params))(states)
     gap = jnp.linalg.norm(states.agents[..., :2] - states.goals, axis=-1)
-    return GoalReachingResult(~(unsafe | final_unsafe), gap < config.goal_tolerance)
+    finished = gap < config.goal_tolerance
+    return GoalReachingResult(~(tally.unsafe | final_unsafe), finished,
+                              tally.reached | finished,
+                              jnp.minimum(tally.closest, final_closest), tally.stalled_steps,
+                              tally.away_steps)
