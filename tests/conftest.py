@@ -293,7 +293,8 @@ class TinyModels:
 
 @pytest.fixture(scope="session")
 def tiny_models(tmp_path_factory) -> TinyModels:
-    """A GCBF+ controller for si (2 iterations, width 8, 3 agents, 1 obstacle) and, through
+    """A GCBF+ controller for si (2 iterations, width 8, 3 agents, 1 obstacle; a recipe file
+    and options that override it) and, through
     it, a GNN-ODE planner for TINY_SPEC trained with every recipe option (3 steps) and an ODE
     planner (2 steps), all through `mastl train-controller` and `mastl train`."""
     root = tmp_path_factory.mktemp("tiny-models")
@@ -301,8 +302,11 @@ def tiny_models(tmp_path_factory) -> TinyModels:
     spec.write_text(TINY_SPEC)
     models = TinyModels(spec, root / "controller" / "si", root / "planners")
     models.controller.parent.mkdir()
-    result = invoke("train-controller", "--env", "si", "--steps", "2", "--width", "8",
-                    "--n", "3", "--obstacles", "1", "--out", models.controller)
+    recipe = root / "controller.yaml"
+    recipe.write_text("env: si\nnetwork: {cone_reach: 3.5, gnn: {layers: 1}}\n"
+                      "training: {n_agents: 3, crowded_envs: 1, iterations: 50}\n")
+    result = invoke("train-controller", "--env", "si", "--recipe", recipe, "--steps", "2",
+                    "--width", "8", "--obstacles", "1", "--out", models.controller)
     assert result.exit_code == 0, result.output
     assert "finished at iteration 2/2" in result.stdout
     models.planner("gnn-ode").parent.mkdir(parents=True)

@@ -12,7 +12,8 @@ pytestmark = [TINY_MODELS, pytest.mark.slow]
 
 @pytest.fixture(scope="module")
 def checkpoint(tiny_models):
-    """`mastl train-controller --env si --steps 2 --width 8 --n 3 --obstacles 1`'s output."""
+    """`mastl train-controller --env si --recipe R --steps 2 --width 8 --obstacles 1`'s output,
+    R giving 3 agents, 1 crowded episode, 50 iterations and cone_reach 3.5."""
     return tiny_models.controller
 
 
@@ -22,6 +23,11 @@ def test_checkpoint_files_and_metadata(checkpoint):
     metadata = json.loads((checkpoint / "metadata.json").read_text())
     assert metadata["kind"] == "controller/gcbf+" and metadata["env"] == "si"
     assert metadata["training"]["iterations"] == 2 and metadata["network"]["head_width"] == 8
+    assert metadata["network"]["gnn"] == {"width": 8, "layers": 1}
+    assert metadata["network"]["cone_reach"] == 3.5
+    assert metadata["network"]["label_horizon"] == 1  # si's default, kept by the recipe
+    training = metadata["training"]
+    assert (training["n_agents"], training["n_obstacles"], training["crowded_envs"]) == (3, 1, 1)
     assert metadata["command"].startswith("mastl train-controller")
 
 
@@ -53,12 +59,33 @@ def test_eval_controller_crowd_test_puts_goals_in_the_regions():
     assert result.exit_code == 2 and "--goals must be one of random, regions" in result.stderr
 
 
+@pytest.mark.parametrize("text, message", [
+    ("training: {n_agent: 3}", "training has no setting 'n_agent'"),
+    ("network: {cone_reach: far}", "network.cone_reach must be a float"),
+    ("network: {gnn: {depth: 2}}", "network.gnn has no setting 'depth'"),
+    ("env: dubins", "is for env 'dubins'; pass --env dubins"),
+    ("trainng: {}", "unknown key 'trainng'"),
+    ("training: [1, 2", "not valid YAML (line 2, column 1): expected ',' or ']'"),
+    ("training: {crowded_envs: 20}", "crowded_envs must be between 0 and n_envs (16)"),
+])
+def test_bad_recipes_are_one_sentence(tmp_path, text, message):
+    recipe = tmp_path / "recipe.yaml"
+    recipe.write_text(text + "\n")
+    result = invoke("train-controller", "--env", "si", "--recipe", recipe, "--out",
+                    tmp_path / "out")
+    assert result.exit_code == 2 and message in result.stderr, result.output
+    assert not (tmp_path / "out").exists()
+
+
 def test_wrong_env_and_bad_resume_are_one_sentence(checkpoint):
     result = invoke("eval-controller", "--env", "dubins", "--seeds", "1", "--max-steps", "5",
                     "--controller-checkpoint", checkpoint)
     assert result.exit_code == 2 and "trained for env 'si', not 'dubins'" in result.stderr
     result = invoke("train-controller", "--env", "si", "--resume", checkpoint, "--steps", "9")
     assert result.exit_code == 2 and "keeps it" in result.stderr
+    result = invoke("train-controller", "--env", "si", "--resume", checkpoint, "--recipe",
+                    checkpoint / "metadata.json")
+    assert result.exit_code == 2 and "leave out --recipe" in result.stderr
     result = invoke("eval-controller", "--env", "si", "--controller", "nominal", "--seeds", "1",
                     "--controller-checkpoint", checkpoint)
     assert result.exit_code == 2 and "is for gcbf+" in result.stderr

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 from typing import Optional
 
@@ -17,20 +16,29 @@ from mastl_cli.errors import MastlError
 def train_controller_command(
     ctx: typer.Context,
     env_name: str = typer.Option(..., "--env", metavar="ENV", help="si, di or dubins."),
-    n_agents: int = typer.Option(8, "--n", metavar="N", help="Agents per training episode."),
-    obstacles: int = typer.Option(8, "--obstacles", metavar="M", help="Obstacles per episode."),
+    n_agents: Optional[int] = typer.Option(None, "--n", metavar="N",
+                                           help="Agents per training episode (default 8)."),
+    obstacles: Optional[int] = typer.Option(None, "--obstacles", metavar="M",
+                                            help="Obstacles per episode (default 8)."),
     iterations: Optional[int] = typer.Option(
         None, "--steps", metavar="STEPS",
         help="Training iterations (each: a rollout and a few Adam steps); default 2000."),
+    recipe_file: Optional[Path] = typer.Option(
+        None, "--recipe", metavar="FILE.yaml",
+        help="Settings with the checkpoint metadata's keys (network: ..., training: ...), "
+             "e.g. recipes/controller/ENV.yaml, the shipped checkpoint's; the options above "
+             "and below override it."),
     out: Optional[Path] = typer.Option(None, "--out", metavar="DIR",
                                        help="Checkpoint directory (default "
                                             "checkpoints/controller/ENV)."),
     resume: Optional[Path] = typer.Option(None, "--resume", metavar="DIR",
                                           help="Continue bit-for-bit from this checkpoint."),
-    seed: int = typer.Option(0, "--seed", help="Seed of weights and episodes."),
+    seed: Optional[int] = typer.Option(None, "--seed",
+                                       help="Seed of weights and episodes (default 0)."),
     checkpoint_every: int = typer.Option(100, "--checkpoint-every", metavar="K",
                                          help="Save every K iterations."),
-    width: int = typer.Option(64, "--width", metavar="W", help="Width of the networks."),
+    width: Optional[int] = typer.Option(None, "--width", metavar="W",
+                                        help="Width of the networks (default 64)."),
 ):
     """Train the GCBF+ safe controller (CBF and policy graph networks) for one env.
 
@@ -40,15 +48,21 @@ def train_controller_command(
     """
     from mastl_cli.cli.progress import progress_bar
     from mastl_cli.control.checkpoints import KIND, config_from_metadata, shipped_controller_dir
-    from mastl_cli.control.gcbf import default_config
-    from mastl_cli.control.train_gcbf import TrainConfig, run_training
+    from mastl_cli.control.train_gcbf import TrainConfig, recipe_configs, run_training
     from mastl_cli.envs import get_env
-    from mastl_cli.nn.gnn import GnnConfig
 
     env = get_env(env_name)
-    if n_agents < 1 or obstacles < 0 or checkpoint_every < 1 or width < 1:
-        raise MastlError("--n, --checkpoint-every and --width must be >= 1 and --obstacles >= 0")
+    given = {"n_agents": n_agents, "n_obstacles": obstacles, "iterations": iterations,
+             "seed": seed}
+    if any(value is not None and value < (0 if name == "n_obstacles" else 1)
+           for name, value in given.items()) or checkpoint_every < 1 or (
+            width is not None and width < 1):
+        raise MastlError("--n, --steps, --checkpoint-every and --width must be >= 1, --seed "
+                         "and --obstacles >= 0")
     if resume is not None:
+        if recipe_file is not None:
+            raise MastlError("--resume continues with the settings it was started with; leave "
+                             "out --recipe")
         recorded, config = resumed_settings(resume, out, kind=KIND, noun="GCBF+ controller",
                                             command="mastl train-controller",
                                             config_class=TrainConfig,
@@ -56,11 +70,8 @@ def train_controller_command(
         gcbf = config_from_metadata(recorded["network"])
         out = resume
     else:
-        gcbf = default_config(env.name)
-        gcbf = dataclasses.replace(gcbf, gnn=GnnConfig(width=width, layers=gcbf.gnn.layers),
-                                   head_width=width)
-        config = TrainConfig(n_agents=n_agents, n_obstacles=obstacles, seed=seed,
-                             **({} if iterations is None else {"iterations": iterations}))
+        gcbf, config = recipe_configs(env, recipe_file, width,
+                                      {k: v for k, v in given.items() if v is not None})
         if out is None:
             out = shipped_controller_dir(env.name)
             out.parent.mkdir(parents=True, exist_ok=True)

@@ -4,7 +4,9 @@ One iteration: roll the current policy out in `n_envs` episodes for `rollout_ste
 (a lax.scan), label every visited state (unsafe now; safe if nothing unsafe follows within the
 label horizon), then take `updates_per_iteration` Adam steps on minibatches of those states,
 and move the target CBF a little toward the CBF. Episodes restart with fresh random starts,
-goals and obstacles every `episode_steps` steps. The whole TrainState is a pytree, so a
+goals and obstacles every `episode_steps` steps; in `crowded_envs` of them the goals lie in the
+four goal regions (envs.world.GOAL_REGION_CENTRES), so that agents meet in crowds and those
+at their goals must give way, as in a spec's regions. The whole TrainState is a pytree, so a
 checkpoint of it resumes bit-for-bit.
 """
 
@@ -12,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable, NamedTuple
 
 import jax
@@ -19,9 +22,10 @@ import jax.numpy as jnp
 import optax
 from jax import Array
 
-from mastl_cli.control.checkpoints import KIND, network_metadata
+from mastl_cli.control.checkpoints import KIND, config_from_metadata, network_metadata
 from mastl_cli.control.gcbf import (
     GcbfConfig,
+    default_config,
     gcbf_actions,
     gcbf_loss,
     init_weights,
@@ -29,12 +33,14 @@ from mastl_cli.control.gcbf import (
     unsafe_agents,
 )
 from mastl_cli.envs import Env, EnvState, WorldParams
+from mastl_cli.errors import MastlError
 from mastl_cli.io.checkpoint import (
     CheckpointError,
     load_checkpoint,
     load_train_state,
     save_checkpoint,
 )
+from mastl_cli.io.recipe import RecipeError, check_fields, load_recipe
 from mastl_cli.io.training_loop import run_resumable
 
 
@@ -44,6 +50,7 @@ class TrainConfig:
     n_obstacles: int = 8
     area_size: float = 4.0
     n_envs: int = 16
+    crowded_envs: int = 0  # episodes of the n_envs whose goals lie in the goal regions
     rollout_steps: int = 32
     episode_steps: int = 256
     updates_per_iteration: int = 2
@@ -55,6 +62,11 @@ class TrainConfig:
     target_rate: float = 0.05  # polyak step of the target CBF per iteration
     exploration_noise: float = 0.1  # std of action noise while collecting, in action limits
     seed: int = 0
+
+    def __post_init__(self):
+        if not 0 <= self.crowded_envs <= self.n_envs:
+            raise MastlError(f"crowded_envs must be between 0 and n_envs ({self.n_envs}), "
+                             f"got {self.crowded_envs}")
 
 
 class TrainState(NamedTuple):
@@ -87,7 +99,15 @@ def make_train(env: Env, gcbf: GcbfConfig, config: TrainConfig) -> Trainer:
                             optax.adamw(schedule, weight_decay=1e-4))
     # a non-finite gradient skips the update instead of poisoning the weights
     optimizer = optax.apply_if_finite(optimizer, max_consecutive_errors=1_000_000)
-    reset = jax.vmap(lambda key: env.reset(key, params, config.n_agents))
+    spread = config.n_envs - config.crowded_envs
+
+    def reset(keys: Array) -> EnvState:
+        episodes = [jax.vmap(lambda key, goals=goals: env.reset(key, params, config.n_agents,
+                                                                goals=goals))(part)
+                    for goals, part in (("random", keys[:spread]), ("regions", keys[spread:]))
+                    if part.shape[0]]
+        return jax.tree.map(lambda *parts: jnp.concatenate(parts), *episodes)
+
     limit = env.action_limit(params)
 
     def init() -> TrainState:
@@ -152,6 +172,29 @@ def make_train(env: Env, gcbf: GcbfConfig, config: TrainConfig) -> Trainer:
         return new_state, metrics
 
     return Trainer(init, jax.jit(iterate), params)
+
+
+def recipe_configs(env: Env, recipe_file: Path | None, width: int | None,
+                   training: dict) -> tuple[GcbfConfig, TrainConfig]:
+    """The network and training configs of a new run: the env's defaults, then the recipe's
+    settings (mastl_cli.io.recipe), then `width` (of every network) and `training` (the
+    command's options) where given."""
+    network = network_metadata(default_config(env.name))
+    recipe = {"network": {}, "training": {}}
+    if recipe_file is not None:
+        recipe = load_recipe(recipe_file)
+        if recipe.get("env", env.name) != env.name:
+            raise RecipeError(f"recipe {recipe_file} is for env {recipe['env']!r}; pass "
+                              f"--env {recipe['env']} or another recipe")
+        check_fields(recipe_file, "network", recipe["network"], network)
+        check_fields(recipe_file, "training", recipe["training"],
+                     dataclasses.asdict(TrainConfig()))
+    network.update({k: v for k, v in recipe["network"].items() if k != "gnn"})
+    network["gnn"] = {**network["gnn"], **recipe["network"].get("gnn", {})}
+    if width is not None:
+        network["head_width"] = network["gnn"]["width"] = width
+    return (config_from_metadata(network),
+            TrainConfig(**{**recipe["training"], **training}))
 
 
 def _metadata(env: Env, gcbf: GcbfConfig, config: TrainConfig, seconds: float,
