@@ -8,12 +8,13 @@ cell, one CSV.
         --goals regions --controller gcbf+ cbf-qp nominal \
         --checkpoint "gcbf+ (2026-12-12)=old/dubins" --csv bench/eval/controller-crowd.csv
 
-Each cell (env, N, seeds, controller) runs `mastl eval-controller --json` with its defaults
-(area 4 sqrt(N/8), 8 (N/8) obstacles, random goals, the env's detour default) unless --area,
---obstacles or --goals say otherwise, and becomes a CSV row with its wall time. --checkpoint
-LABEL=DIR adds gcbf+ with the checkpoint DIR (DIR may hold ENV: it is formatted with the env),
-named LABEL in the controller column. Cells already in the CSV are kept and not run again, so
-an interrupted grid resumes; rows are written after every cell.
+Each cell (env, N, seeds, controller, goals, detour_agents) runs `mastl eval-controller
+--json` with its defaults (area 4 sqrt(N/8), 8 (N/8) obstacles, random goals, the env's detour
+default) unless --area, --obstacles, --goals or --detour-agents say otherwise, and becomes a
+CSV row with its wall time. --checkpoint LABEL=DIR adds gcbf+ with the checkpoint DIR (DIR may
+hold ENV: it is formatted with the env), named LABEL in the controller column. Cells already
+in the CSV are kept and not run again, so an interrupted grid resumes; rows are written after
+every cell.
 """
 
 from __future__ import annotations
@@ -28,7 +29,8 @@ from pathlib import Path
 from tables import markdown, read_rows, write_csv
 
 MASTL = Path(sys.executable).parent / "mastl"
-KEYS = ["env", "controller", "detour", "goals", "n", "area", "obstacles", "seeds", "max_steps"]
+KEYS = ["env", "controller", "detour", "detour_agents", "goals", "n", "area", "obstacles",
+        "seeds", "max_steps"]
 RATES = ["safety_rate", "finish_rate", "success_rate", "finish_ever_rate", "deadlock_rate",
          "min_distance_p5"]
 HEADER = KEYS + RATES + ["wall_s"]
@@ -46,6 +48,8 @@ def _cell(env: str, n: int, seeds: int, controller: str, checkpoint: str | None,
     for option, value in (("--area", args.area), ("--obstacles", args.obstacles)):
         if value is not None:
             command += [option, str(value)]
+    if args.detour_agents is not None:
+        command.append("--detour-agents" if args.detour_agents == "on" else "--no-detour-agents")
     began = time.perf_counter()
     result = json.loads(subprocess.run(command, check=True, capture_output=True,
                                        text=True).stdout)
@@ -67,10 +71,12 @@ def main() -> None:
     parser.add_argument("--goals", default="random", choices=["random", "regions"])
     parser.add_argument("--area", type=float)
     parser.add_argument("--obstacles", type=int)
+    parser.add_argument("--detour-agents", choices=["on", "off"],
+                        help="default: eval-controller's (on for the learned kinds)")
     parser.add_argument("--csv", metavar="OUT.csv", required=True)
     args = parser.parse_args()
     # rows of CSVs written before a column existed read it as "-" (goals: random)
-    before = {"goals": "random"}
+    before = {"goals": "random", "detour_agents": "False"}
     rows = ([{key: row.get(key) or before.get(key, "-") for key in HEADER}
              for row in read_rows(args.csv)] if Path(args.csv).exists() else [])
     runs = [(name, None) for name in args.controller]
@@ -79,9 +85,11 @@ def main() -> None:
         for n in args.n:
             for seeds in args.seeds:
                 for controller, checkpoint in runs:
-                    done = {(r["env"], r["controller"], r["goals"], r["n"], r["seeds"])
-                            for r in rows}
-                    if (env, controller, args.goals, str(n), str(seeds)) in done:
+                    done = {(r["env"], r["controller"], r["goals"], r["n"], r["seeds"],
+                             r["detour_agents"]) for r in rows}
+                    agents = {"on": "True", "off": "False"}.get(args.detour_agents)
+                    if any(key[:5] == (env, controller, args.goals, str(n), str(seeds))
+                           and agents in (None, key[5]) for key in done):
                         continue
                     row = _cell(env, n, seeds, controller, checkpoint, args)
                     rows.append(row)

@@ -15,6 +15,7 @@ from mastl_cli.control import NominalController, get_controller, resolve_control
 from mastl_cli.control.cbf_qp import CbfQpController
 from mastl_cli.control.detour import DetourConfig, Detouring, detour_goals
 from mastl_cli.envs import EnvState, Obstacles, get_env, sample_obstacles
+from mastl_cli.errors import MastlError
 
 PARAMS = get_env("si").params  # sensing radius 0.5
 NO_OBSTACLES = Obstacles(jnp.zeros((0, 2)), jnp.zeros((0, 2)), jnp.zeros((0,)))
@@ -144,6 +145,25 @@ def test_resolve_controller_wraps_the_safe_kinds_only_and_by_default_the_car():
     assert hash(Detouring(plain)) == hash(Detouring(CbfQpController(env)))
 
 
+def test_learned_kinds_detour_round_agents_by_default_and_others_when_asked(tmp_path):
+    from mastl_cli.control import AGENT_CLEARANCE
+    from mastl_cli.control.gcbf import GcbfController
+
+    car = get_env("dubins")
+    assert get_controller("cbf-qp", car)[0].config.agent_clearance is None
+    asked, _ = get_controller("cbf-qp", car, detour_agents=True)
+    assert asked.config.agent_clearance == AGENT_CLEARANCE
+    from mastl_cli.control import _with_detour
+
+    learned = _with_detour(GcbfController(car), car, None)
+    assert learned.config.agent_clearance == AGENT_CLEARANCE
+    assert _with_detour(GcbfController(car), car, None, False).config.agent_clearance is None
+    assert isinstance(_with_detour(GcbfController(get_env("di")), get_env("di"), None),
+                      GcbfController)  # no detour by default, so no agents either
+    with pytest.raises(MastlError, match="leave out --no-detour"):
+        get_controller("cbf-qp", car, detour=False, detour_agents=True)
+
+
 @pytest.mark.slow
 def test_detour_passes_goals_through_exactly_without_obstacles():
     env = get_env("dubins")
@@ -179,3 +199,20 @@ def test_only_stalled_or_sliding_agents_are_detoured():
     goals = recorder.seen[0]
     np.testing.assert_allclose(goals[0], [2.0, 0.0])
     assert goals[1][1] > 0.2 and goals[2][1] > 0.2  # turned left
+
+
+def test_an_agent_in_the_way_blocks_the_path_only_when_agents_are_asked_for():
+    # a parked agent 0.2 m ahead: the path at 30 degrees passes its centre at 0.1 m (touching),
+    # at 60 degrees 0.173 m (a gap of 0.073 m), at 90 degrees 0.2 m (a gap of 0.1 m)
+    state = state_of([[1.0, 1.0], [1.2, 1.0]], [[2.0, 1.0], [1.2, 1.0]], NO_OBSTACLES)
+    np.testing.assert_array_equal(detour_goals(state, PARAMS), state.goals)
+    for clearance, turn_deg in ((0.05, 60.0), (0.09, 90.0)):
+        goal = np.asarray(detour_goals(state, PARAMS, DetourConfig(agent_clearance=clearance)))
+        turn = math.radians(turn_deg)
+        np.testing.assert_allclose(goal[0], [1 + 0.5 * math.cos(turn), 1 + 0.5 * math.sin(turn)],
+                                   atol=1e-5)
+        np.testing.assert_array_equal(goal[1], state.goals[1])  # at its goal: nothing to detour
+    # 0.7 m ahead: the checked 0.5 m ends 0.2 m from its centre, a gap of 0.1 m: no turn
+    far = state_of([[1.0, 1.0], [1.7, 1.0]], [[2.0, 1.0], [1.7, 1.0]], NO_OBSTACLES)
+    config = DetourConfig(agent_clearance=0.05)
+    np.testing.assert_array_equal(detour_goals(far, PARAMS, config), far.goals)

@@ -44,6 +44,11 @@ def eval_controller_command(
         help="Turn stalled gcbf+ and cbf-qp agents whose straight path to the goal is blocked "
              "by an obstacle along its boundary (mastl_cli/control/detour.py; default: on "
              "for dubins only)."),
+    detour_agents: Optional[bool] = typer.Option(
+        None, "--detour-agents/--no-detour-agents",
+        help="With the detour, treat other agents as blockers too, so that a stalled agent "
+             "turns past a neighbour in its way instead of waiting (default: on for gcbf+ "
+             "and gcbf+qp)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ):
     """Random starts and goals, a fixed number of steps: print safety_rate (never closer than
@@ -68,7 +73,8 @@ def eval_controller_command(
     area = 4.0 * scale if area is None else area
     obstacles = round(8 * scale**2) if obstacles is None else obstacles
     params = dataclasses.replace(env.params, area_size=area, n_obstacles=obstacles)
-    policy, weights, kind = resolve_controller(controller, env, checkpoint, detour)
+    policy, weights, kind = resolve_controller(controller, env, checkpoint, detour,
+                                               detour_agents)
     with progress_bar(f"{kind}: {seeds} episodes of {n_agents} agents, steps",
                       total=max_steps) as on_progress:
         result = goal_reaching(env, params, n_agents, list(range(seeds)), policy, weights,
@@ -77,7 +83,9 @@ def eval_controller_command(
     rates = result.rates()
     settings = {"env": env.name, "controller": kind, "n": n_agents, "area": area,
                 "obstacles": obstacles, "seeds": seeds, "max_steps": max_steps, "goals": goals,
-                "detour": isinstance(policy, Detouring)}
+                "detour": isinstance(policy, Detouring),
+                "detour_agents": isinstance(policy, Detouring)
+                and policy.config.agent_clearance is not None}
     if as_json:
         print_json({**rates, **settings})
         return

@@ -27,6 +27,11 @@ def simulate_command(
         help="Turn stalled gcbf+ and cbf-qp agents whose straight path to the goal is blocked "
              "by an obstacle along its boundary (mastl_cli/control/detour.py; default: on "
              "for dubins only)."),
+    detour_agents: Optional[bool] = typer.Option(
+        None, "--detour-agents/--no-detour-agents",
+        help="With the detour, treat other agents as blockers too, so that a stalled agent "
+             "turns past a neighbour in its way instead of waiting (default: on for gcbf+ "
+             "and gcbf+qp)."),
     mcap: Optional[Path] = typer.Option(None, "--mcap", metavar="RUN.mcap",
                                         help="Write the run as MCAP for Foxglove."),
     csv: Optional[Path] = typer.Option(None, "--csv", metavar="RUN.csv",
@@ -82,7 +87,8 @@ def simulate_command(
     plan = read_plan(plan_path)
     spec = parse_spec(plan.spec_text, plan.spec_path or "<plan spec>")
     episode = plan_episode(plan)
-    policy, weights, controller = resolve_controller(controller, episode.env, checkpoint, detour)
+    policy, weights, controller = resolve_controller(controller, episode.env, checkpoint,
+                                                     detour, detour_agents)
     batch = jax.tree.map(lambda a: a[None], (episode.start, episode.waypoints))
     with progress_bar(f"simulating {plan.n_agents} agents") as on_progress:
         rollout = simulate(episode.env, episode.params, batch[0], batch[1], plan.interval,

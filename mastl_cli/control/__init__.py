@@ -7,11 +7,14 @@ in `Detouring` (control.detour): it turns a stalled agent whose straight path is
 obstacle along the obstacle's boundary. By default only the car is: it cannot sidestep, and
 the detour lifted its goal-reaching success from 0.89 to 0.93 (GCBF+, N = 8, seeds 100-199),
 while the double integrator slides past obstacles by itself and lost with it (0.93 to 0.89).
+For the learned kinds the detour also treats other agents as blockers (`detour_agents`): a
+learned CBF keeps a stalled agent about four radii from its neighbours, and in the crowd test
+(goals in the paper's regions) that deadlock is most of what GCBF+ loses (bench/notes).
 """
 
 from pathlib import Path
 
-from mastl_cli.control.detour import Detouring
+from mastl_cli.control.detour import DetourConfig, Detouring
 from mastl_cli.control.nominal import NominalController
 from mastl_cli.envs import Env
 from mastl_cli.errors import MastlError
@@ -25,13 +28,27 @@ def detour_default(env: Env) -> bool:
     return env.name in DETOUR_BY_DEFAULT
 
 
-def _with_detour(controller, env: Env, detour: bool | None):
-    """`controller` wrapped in Detouring if asked, or by the env's default when detour is None."""
+# metres of gap to another agent's disc below which that agent blocks a stalled learned agent's
+# path (DetourConfig.agent_clearance; picked from 0.05-0.2 m on the crowd test, bench/notes)
+AGENT_CLEARANCE = 0.1
+
+
+def _with_detour(controller, env: Env, detour: bool | None, detour_agents: bool | None = None):
+    """`controller` wrapped in Detouring if asked, or by the env's default when detour is None;
+    detour_agents (None: on for the learned kinds) makes other agents blockers too."""
     wanted = detour_default(env) if detour is None else detour
-    return Detouring(controller) if wanted else controller
+    if detour_agents is None:
+        detour_agents = wanted and getattr(controller, "name", "") in LEARNED
+    if detour_agents and not wanted:
+        raise MastlError("--detour-agents needs the detour; leave out --no-detour")
+    if not wanted:
+        return controller
+    return Detouring(controller, DetourConfig(
+        agent_clearance=AGENT_CLEARANCE if detour_agents else None))
 
 
-def get_controller(name: str, env: Env, detour: bool | None = None):
+def get_controller(name: str, env: Env, detour: bool | None = None,
+                   detour_agents: bool | None = None):
     """The controller called `name` for `env`, and its weights (kinds without a checkpoint);
     detour None: the env's default."""
     if name == "nominal":
@@ -39,14 +56,14 @@ def get_controller(name: str, env: Env, detour: bool | None = None):
     if name == "cbf-qp":
         from mastl_cli.control.cbf_qp import CbfQpController
 
-        return _with_detour(CbfQpController(env), env, detour), None
+        return _with_detour(CbfQpController(env), env, detour, detour_agents), None
     raise MastlError(f"unknown controller '{name}'; choose one of {', '.join(CONTROLLERS)}")
 
 
 def resolve_controller(kind: str | None, env: Env, checkpoint: Path | None = None,
-                       detour: bool | None = None):
+                       detour: bool | None = None, detour_agents: bool | None = None):
     """(controller, weights, kind) for a CLI's --controller, --controller-checkpoint and
-    --detour/--no-detour.
+    --detour/--no-detour and --detour-agents/--no-detour-agents.
 
     No kind: gcbf+ where a checkpoint is given or a finished one is shipped for the env, else
     nominal. detour None: the env's default (detour_default). The nominal controller is never
@@ -61,15 +78,15 @@ def resolve_controller(kind: str | None, env: Env, checkpoint: Path | None = Non
         if checkpoint is not None:
             raise MastlError(f"--controller-checkpoint is for {' and '.join(LEARNED)}, not "
                              f"{kind}")
-        return (*get_controller(kind, env, detour), kind)
+        return (*get_controller(kind, env, detour, detour_agents), kind)
     directory = checkpoint or shipped
     if checkpoint is None and not (shipped / "metadata.json").is_file():
         raise MastlError(f"no GCBF+ controller is shipped for env '{env.name}' (looked in "
                          f"{shipped}); train one with mastl train-controller --env {env.name} "
                          "or pass --controller-checkpoint DIR")
     controller, weights, _ = load_gcbf(directory, env, with_qp=kind == "gcbf+qp")
-    return _with_detour(controller, env, detour), weights, kind
+    return _with_detour(controller, env, detour, detour_agents), weights, kind
 
 
-__all__ = ["CONTROLLERS", "NominalController", "detour_default", "get_controller",
-           "resolve_controller"]
+__all__ = ["AGENT_CLEARANCE", "CONTROLLERS", "NominalController", "detour_default",
+           "get_controller", "resolve_controller"]

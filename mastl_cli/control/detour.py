@@ -26,6 +26,7 @@ from jax import Array
 
 from mastl_cli.envs import EnvState, WorldParams
 from mastl_cli.envs.geometry import safe_norm
+from mastl_cli.envs.neighbours import nearest_neighbours
 from mastl_cli.envs.obstacles import signed_distance_to_obstacles
 
 _SAMPLING_SLACK = 0.01  # metres: a path along a wall samples it at slightly varying distances
@@ -52,6 +53,24 @@ class DetourConfig:
     # more than 8 of them that near would be a dense maze. Checking all M costs O(N M) per
     # step, 6x the rest of the closed loop at N = 512.
     nearby_obstacles: int = 8
+    # metres between the path's centre line and another agent's disc (centre distance - 2r)
+    # below which that agent blocks the path; None: only obstacles block (agents block each
+    # other only for a while, unless a crowd stands still: see bench/notes)
+    agent_clearance: float | None = None
+    nearby_agents: int = 8  # the nearest agents checked, within reach of the path
+
+
+def _nearest_agent_gaps(position: Array, points: Array, params: WorldParams,
+                        config: DetourConfig) -> tuple[Array, Array]:
+    """(gap [N, P] of each path point to the nearest other agent's disc, gap [N] of each agent
+    itself), over its `nearby_agents` nearest within the sensing radius plus 2r + clearance."""
+    reach = params.sensing_radius + 2 * params.agent_radius + config.agent_clearance
+    nearest = nearest_neighbours(position, reach, config.nearby_agents, params.area_size)
+    others = position[nearest.indices]  # [N, k, 2]
+    gaps = safe_norm(points[:, :, None, :] - others[:, None, :, :]) - 2 * params.agent_radius
+    gaps = jnp.where(nearest.mask[:, None, :], gaps, jnp.inf)
+    own = jnp.where(nearest.mask, nearest.distances - 2 * params.agent_radius, jnp.inf)
+    return jnp.min(gaps, axis=-1), jnp.min(own, axis=-1)
 
 
 def detour_goals(state: EnvState, params: WorldParams,
@@ -89,6 +108,10 @@ def detour_goals(state: EnvState, params: WorldParams,
     own_nearest = jnp.min(own_gap, axis=-1, initial=jnp.inf)
     allowed = jnp.minimum(config.clearance, own_nearest - _SAMPLING_SLACK)
     clear = jnp.min(nearest, axis=-1) > allowed[:, None]  # [N, K]
+    if config.agent_clearance is not None:
+        agent_gaps, own_agent_gap = _nearest_agent_gaps(position, flat, params, config)
+        allowed = jnp.minimum(config.agent_clearance, own_agent_gap - _SAMPLING_SLACK)
+        clear &= jnp.min(agent_gaps.reshape(points.shape[:3]), axis=-1) > allowed[:, None]
     first_clear = jnp.argmax(clear, axis=-1)
     turn = ~clear[:, 0] & jnp.any(clear, axis=-1)
     if config.stall_speed is not None and velocity is not None:
