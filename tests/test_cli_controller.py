@@ -29,6 +29,7 @@ def test_checkpoint_files_and_metadata(checkpoint):
     training = metadata["training"]
     assert (training["n_agents"], training["n_obstacles"], training["crowded_envs"]) == (3, 1, 1)
     assert metadata["command"].startswith("mastl train-controller")
+    assert "CPU cores" in metadata["hardware"] and "jax" in metadata["hardware"]
 
 
 def test_eval_controller_json_keys(checkpoint):

@@ -13,6 +13,8 @@ checkpoint of it resumes bit-for-bit.
 from __future__ import annotations
 
 import dataclasses
+import os
+import platform
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, NamedTuple
@@ -197,11 +199,19 @@ def recipe_configs(env: Env, recipe_file: Path | None, width: int | None,
             TrainConfig(**{**recipe["training"], **training}))
 
 
+def hardware_description() -> str:
+    """What trained a checkpoint, for its metadata: the training time depends on it."""
+    device = jax.devices()[0]
+    return (f"{os.cpu_count()} CPU cores ({platform.machine()}), jax {jax.__version__} on "
+            f"{device.platform}" + ("" if device.platform == "cpu" else f" ({device.device_kind})"))
+
+
 def _metadata(env: Env, gcbf: GcbfConfig, config: TrainConfig, seconds: float,
               iteration: int, command: str) -> dict:
     return {"kind": KIND, "env": env.name, "network": network_metadata(gcbf),
             "training": dataclasses.asdict(config), "iterations_done": iteration,
-            "training_time_s": round(seconds, 1), "command": command}
+            "training_time_s": round(seconds, 1), "command": command,
+            "hardware": hardware_description()}
 
 
 def run_training(env: Env, gcbf: GcbfConfig, config: TrainConfig, out_dir, *,
