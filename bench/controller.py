@@ -81,15 +81,15 @@ def main() -> None:
              for row in read_rows(args.csv)] if Path(args.csv).exists() else [])
     runs = [(name, None) for name in args.controller]
     runs += [tuple(item.split("=", 1)) for item in args.checkpoint]
+    agents = {"on": "True", "off": "False"}.get(args.detour_agents)
     for env in args.env:
         for n in args.n:
             for seeds in args.seeds:
                 for controller, checkpoint in runs:
-                    done = {(r["env"], r["controller"], r["goals"], r["n"], r["seeds"],
-                             r["detour_agents"]) for r in rows}
-                    agents = {"on": "True", "off": "False"}.get(args.detour_agents)
-                    if any(key[:5] == (env, controller, args.goals, str(n), str(seeds))
-                           and agents in (None, key[5]) for key in done):
+                    cell = {"env": env, "controller": controller, "goals": args.goals,
+                            "n": str(n), "seeds": str(seeds)}
+                    if any(all(r[k] == v for k, v in cell.items())
+                           and agents in (None, r["detour_agents"]) for r in rows):
                         continue
                     row = _cell(env, n, seeds, controller, checkpoint, args)
                     rows.append(row)
