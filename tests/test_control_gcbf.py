@@ -19,7 +19,14 @@ from mastl_cli.control.gcbf import (
     safe_labels,
     unsafe_agents,
 )
-from mastl_cli.control.train_gcbf import TrainConfig, make_train, run_training
+from mastl_cli.control.train_gcbf import (
+    TrainConfig,
+    draw_replay,
+    empty_replay,
+    make_train,
+    push_unsafe,
+    run_training,
+)
 from mastl_cli.envs import EnvState, Obstacles, get_env
 from mastl_cli.io.checkpoint import CheckpointError
 from mastl_cli.nn.gnn import GnnConfig
@@ -110,18 +117,20 @@ def test_tiny_training_runs_and_changes_the_weights():
 @pytest.mark.slow
 def test_resume_is_bit_for_bit(tmp_path):
     env = get_env("si")
-    straight = run_training(env, TINY, TINY_TRAIN, tmp_path / "straight")
+    config = dataclasses.replace(TINY_TRAIN, unsafe_replay=4, unsafe_batch=2)
+    straight = run_training(env, TINY, config, tmp_path / "straight")
     calls = {"n": 0}
 
     def stop_after_two():
         calls["n"] += 1
         return calls["n"] > 2
 
-    halted = run_training(env, TINY, TINY_TRAIN, tmp_path / "resumed", should_stop=stop_after_two)
+    halted = run_training(env, TINY, config, tmp_path / "resumed", should_stop=stop_after_two)
     assert int(halted.iteration) == 2
-    resumed = run_training(env, TINY, TINY_TRAIN, tmp_path / "resumed", resume=True)
+    resumed = run_training(env, TINY, config, tmp_path / "resumed", resume=True)
     assert int(resumed.iteration) == 4
-    same = jax.tree.map(lambda a, b: bool(jnp.all(a == b)), straight.weights, resumed.weights)
+    same = jax.tree.map(lambda a, b: bool(jnp.all(a == b)), (straight.weights, straight.replay),
+                        (resumed.weights, resumed.replay))
     assert all(jax.tree.leaves(same))
     controller, weights, metadata = load_gcbf(tmp_path / "resumed", env)
     assert metadata["iterations_done"] == 4 and metadata["env"] == "si"
@@ -190,3 +199,43 @@ def test_gcbf_qp_moves_only_the_actions_that_break_the_learned_condition():
         if violation == 0.0:
             assert np.array_equal(actions[i], policy[i])
     assert not np.allclose(actions, policy)  # this untrained CBF does object somewhere
+
+
+def _labelled_states(count, n_agents=2):
+    """States whose first agent's x is the state's index, so a slot tells where it came from."""
+    agents = jnp.zeros((count, n_agents, 2)).at[:, 0, 0].set(jnp.arange(count, dtype=float))
+    states = EnvState(agents, agents + 1.0, jax.tree.map(
+        lambda x: jnp.broadcast_to(x, (count,) + x.shape), NO_OBSTACLES))
+    return states, jnp.zeros((count, n_agents), bool)
+
+
+def test_unsafe_replay_keeps_only_unsafe_states_and_wraps_around():
+    capacity, most = 5, 3
+    states, safe = _labelled_states(8)
+    replay = empty_replay(jax.tree.map(lambda x: x[0], states), 2, capacity)
+    kept = []  # the slots written, in order
+    cursor = 0
+    for round_, unsafe_rows in enumerate([[1, 6], [0, 2, 4, 7], [], [3]]):
+        unsafe = jnp.zeros((8, 2), bool).at[jnp.asarray(unsafe_rows, int), 1].set(True)
+        replay = push_unsafe(replay, states, safe, unsafe, jax.random.PRNGKey(round_), most)
+        assert int(replay.cursor) == (cursor + min(len(unsafe_rows), most)) % capacity
+        for k in range(min(len(unsafe_rows), most)):
+            slot = (cursor + k) % capacity
+            source = int(replay.states.agents[slot, 0, 0])
+            assert source in unsafe_rows  # only states that held an unsafe agent
+            assert bool(replay.unsafe[slot, 1]) and not bool(replay.unsafe[slot, 0])
+            kept.append(slot)
+        cursor = int(replay.cursor)
+    filled = np.asarray(replay.filled)
+    assert filled.sum() == len(set(kept)) == capacity  # 2 + 3 + 0 + 1 = 6 writes, 5 slots
+    drawn, _, drawn_unsafe = draw_replay(replay, jax.random.PRNGKey(9), 64)
+    assert bool(jnp.all(jnp.any(drawn_unsafe, axis=1)))  # every draw is a written slot
+    assert drawn.agents.shape == (64, 2, 2)
+
+
+def test_unsafe_replay_draws_unlabelled_copies_before_anything_is_written():
+    states, _ = _labelled_states(3)
+    replay = empty_replay(jax.tree.map(lambda x: x[1], states), 2, 4)
+    drawn, drawn_safe, drawn_unsafe = draw_replay(replay, jax.random.PRNGKey(0), 6)
+    assert not bool(jnp.any(drawn_safe | drawn_unsafe))
+    assert bool(jnp.all(drawn.agents == states.agents[1]))

@@ -6,8 +6,11 @@ label horizon), then take `updates_per_iteration` Adam steps on minibatches of t
 and move the target CBF a little toward the CBF. Episodes restart with fresh random starts,
 goals and obstacles every `episode_steps` steps; in `crowded_envs` of them the goals lie in the
 four goal regions (envs.world.GOAL_REGION_CENTRES), so that agents meet in crowds and those
-at their goals must give way, as in a spec's regions. The whole TrainState is a pytree, so a
-checkpoint of it resumes bit-for-bit.
+at their goals must give way, as in a spec's regions. Once the policy is safe, a rollout holds
+few unsafe states and the CBF's negative side would be fitted on nothing: with
+`unsafe_replay` > 0, states that held an unsafe agent are kept in a ring buffer and
+`unsafe_batch` of them join every minibatch, as GCBF+'s code keeps its unsafe buffer. The whole
+TrainState is a pytree, so a checkpoint of it resumes bit-for-bit.
 """
 
 from __future__ import annotations
@@ -63,12 +66,65 @@ class TrainConfig:
     grad_clip: float = 2.0
     target_rate: float = 0.05  # polyak step of the target CBF per iteration
     exploration_noise: float = 0.1  # std of action noise while collecting, in action limits
+    unsafe_replay: int = 0  # states with an unsafe agent kept from past rollouts (0: none)
+    unsafe_batch: int = 16  # of them in every minibatch, beside batch_size fresh states
     seed: int = 0
 
     def __post_init__(self):
         if not 0 <= self.crowded_envs <= self.n_envs:
             raise MastlError(f"crowded_envs must be between 0 and n_envs ({self.n_envs}), "
                              f"got {self.crowded_envs}")
+        if self.unsafe_replay < 0 or (self.unsafe_replay and self.unsafe_batch < 1):
+            raise MastlError("unsafe_replay must be >= 0, and unsafe_batch >= 1 where it is on")
+
+
+class UnsafeReplay(NamedTuple):
+    """A ring buffer of labelled states [capacity, ...]; `filled` marks the written slots."""
+
+    states: EnvState
+    safe: Array  # [capacity, N] bool
+    unsafe: Array  # [capacity, N] bool
+    filled: Array  # [capacity] bool
+    cursor: Array  # int scalar: the next slot to write
+
+
+def empty_replay(example: EnvState, n_agents: int, capacity: int) -> UnsafeReplay:
+    """Slots hold copies of a real state (never zeros, which would put agents on top of each
+    other), unlabelled, so that a draw before anything is written is harmless."""
+    states = jax.tree.map(lambda x: jnp.broadcast_to(x, (capacity,) + x.shape), example)
+    no = jnp.zeros((capacity, n_agents), bool)
+    return UnsafeReplay(states, no, no, jnp.zeros(capacity, bool), jnp.zeros((), jnp.int32))
+
+
+def push_unsafe(replay: UnsafeReplay, states: EnvState, safe: Array, unsafe: Array,
+                key: Array, most: int) -> UnsafeReplay:
+    """Write up to `most` of `states` [P, ...] that hold an unsafe agent (a random choice
+    among them) at the cursor, overwriting the oldest slots."""
+    capacity = replay.filled.shape[0]
+    holds_unsafe = jnp.any(unsafe, axis=-1)
+    # unsafe states score in [1, 1.5), the others in [0, 0.5): top_k takes unsafe ones first
+    scores = holds_unsafe + 0.5 * jax.random.uniform(key, holds_unsafe.shape)
+    _, picked = jax.lax.top_k(scores, min(most, capacity, holds_unsafe.shape[0]))
+    write = holds_unsafe[picked]
+    slots = (replay.cursor + jnp.arange(picked.shape[0])) % capacity
+
+    def put(buffer, new):
+        keep = write.reshape(write.shape + (1,) * (new.ndim - 1))
+        return buffer.at[slots].set(jnp.where(keep, new[picked], buffer[slots]))
+
+    return UnsafeReplay(jax.tree.map(put, replay.states, states), put(replay.safe, safe),
+                        put(replay.unsafe, unsafe), put(replay.filled, holds_unsafe),
+                        (replay.cursor + jnp.sum(write)) % capacity)
+
+
+def draw_replay(replay: UnsafeReplay, key: Array, count: int
+                ) -> tuple[EnvState, Array, Array]:
+    """`count` states drawn with replacement from the filled slots (from all, unlabelled
+    copies, while none is filled)."""
+    weights = replay.filled + 1e-9
+    picked = jax.random.choice(key, weights.shape[0], (count,), p=weights / jnp.sum(weights))
+    return (jax.tree.map(lambda x: x[picked], replay.states), replay.safe[picked],
+            replay.unsafe[picked])
 
 
 class TrainState(NamedTuple):
@@ -79,6 +135,7 @@ class TrainState(NamedTuple):
     episode_step: Array  # int scalar: steps since the episodes started
     key: Array
     iteration: Array  # int scalar
+    replay: UnsafeReplay | None  # None with unsafe_replay 0
 
 
 class Trainer(NamedTuple):
@@ -116,9 +173,13 @@ def make_train(env: Env, gcbf: GcbfConfig, config: TrainConfig) -> Trainer:
         key = jax.random.PRNGKey(config.seed)
         weight_key, episode_key, key = jax.random.split(key, 3)
         weights = init_weights(weight_key, env, gcbf)
-        return TrainState(weights, weights["cbf"], optimizer.init(weights),
-                          reset(jax.random.split(episode_key, config.n_envs)),
-                          jnp.zeros((), jnp.int32), key, jnp.zeros((), jnp.int32))
+        episodes = reset(jax.random.split(episode_key, config.n_envs))
+        replay = None
+        if config.unsafe_replay:
+            replay = empty_replay(jax.tree.map(lambda x: x[0], episodes), config.n_agents,
+                                  config.unsafe_replay)
+        return TrainState(weights, weights["cbf"], optimizer.init(weights), episodes,
+                          jnp.zeros((), jnp.int32), key, jnp.zeros((), jnp.int32), replay)
 
     def rollout(weights, episodes: EnvState, key: Array):
         def one_step(carry, step_key):
@@ -149,13 +210,23 @@ def make_train(env: Env, gcbf: GcbfConfig, config: TrainConfig) -> Trainer:
         pool = jax.tree.map(flat, visited)
         pool_safe, pool_unsafe = flat(safe), flat(unsafe)
         n_pool = pool_safe.shape[0]
+        replay = state.replay
+        if replay is not None:
+            # fold_in, not another split: runs without the replay keep their random stream
+            replay = push_unsafe(replay, pool, pool_safe, pool_unsafe,
+                                 jax.random.fold_in(reset_key, 1),
+                                 config.unsafe_batch * config.updates_per_iteration)
 
         def update(carry, update_key):
             weights, opt_state = carry
             pick = jax.random.choice(update_key, n_pool, (config.batch_size,), replace=False)
-            batch = jax.tree.map(lambda x: x[pick], pool)
+            batch = (jax.tree.map(lambda x: x[pick], pool), pool_safe[pick], pool_unsafe[pick])
+            if replay is not None:
+                kept = draw_replay(replay, jax.random.fold_in(update_key, 1),
+                                   config.unsafe_batch)
+                batch = jax.tree.map(lambda *parts: jnp.concatenate(parts), batch, kept)
             (loss, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(
-                weights, state.target_cbf, batch, pool_safe[pick], pool_unsafe[pick])
+                weights, state.target_cbf, *batch)
             updates, opt_state = optimizer.update(grads, opt_state, weights)
             return (optax.apply_updates(weights, updates), opt_state), {**metrics, "loss": loss}
 
@@ -169,8 +240,11 @@ def make_train(env: Env, gcbf: GcbfConfig, config: TrainConfig) -> Trainer:
         episodes = jax.tree.map(lambda new, old: jnp.where(restart, new, old), fresh, episodes)
         metrics = jax.tree.map(jnp.mean, metrics)
         metrics["safety_rate"] = 1.0 - jnp.mean(jnp.any(unsafe, axis=0))
+        if replay is not None:
+            metrics["replay_filled"] = jnp.mean(replay.filled)
         new_state = TrainState(weights, target, opt_state, episodes,
-                               jnp.where(restart, 0, episode_step), key, state.iteration + 1)
+                               jnp.where(restart, 0, episode_step), key, state.iteration + 1,
+                               replay)
         return new_state, metrics
 
     return Trainer(init, jax.jit(iterate), params)
