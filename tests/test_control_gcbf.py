@@ -5,6 +5,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 from mastl_cli.control.checkpoints import load_gcbf
@@ -239,3 +240,23 @@ def test_unsafe_replay_draws_unlabelled_copies_before_anything_is_written():
     drawn, drawn_safe, drawn_unsafe = draw_replay(replay, jax.random.PRNGKey(0), 6)
     assert not bool(jnp.any(drawn_safe | drawn_unsafe))
     assert bool(jnp.all(drawn.agents == states.agents[1]))
+
+
+@pytest.mark.parametrize("fits", [True, False])
+def test_unlabelled_h_dot_moves_the_cbf_only_where_configured(fits):
+    env, params, state = _crowded_dubins()
+    config = dataclasses.replace(TINY, unlabelled_h_dot_fits_cbf=fits, coef_h_dot=1.0,
+                                 margin=10.0)  # a margin that keeps every h_dot hinge active
+    weights = init_weights(jax.random.PRNGKey(1), env, config)
+    batch = jax.tree.map(lambda x: x[None], state)
+    unlabelled = jnp.zeros((1, 6), bool)
+    grads = jax.grad(lambda w: gcbf_loss(w, weights["cbf"], batch, unlabelled, unlabelled,
+                                         env, params, config)[0])(weights)
+    cbf_norm = float(optax.tree.norm(grads["cbf"]))
+    assert float(optax.tree.norm(grads["policy"])) > 1e-6  # the policy always learns
+    assert (cbf_norm > 1e-6) if fits else (cbf_norm == 0.0)
+    # a labelled agent's hinge moves the CBF either way
+    safe = unlabelled.at[0, 0].set(True)
+    labelled = jax.grad(lambda w: gcbf_loss(w, weights["cbf"], batch, safe, unlabelled, env,
+                                            params, config)[0])(weights)
+    assert float(optax.tree.norm(labelled["cbf"])) > 1e-6

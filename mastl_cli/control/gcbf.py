@@ -34,6 +34,9 @@ class GcbfConfig:
     coef_h_dot: float = 0.01
     coef_action: float = 1e-4
     qp_slack_weight: float = 1e3
+    # whether the h_dot hinge of an agent with neither label also moves the CBF; GCBF+'s code
+    # lets it move only the policy there, so the CBF is shaped by the labels alone
+    unlabelled_h_dot_fits_cbf: bool = True
 
 
 def default_config(env_name: str) -> GcbfConfig:
@@ -195,9 +198,15 @@ def _loss_terms(weights: dict, target_cbf: dict, state: EnvState, safe: Array, u
     u_ref = env.u_ref(state, params)
     actions = gcbf_actions(weights, state, graph, env, params)
     next_state = env.step(state, actions, params)
-    h_next = cbf_values(weights["cbf"], env.graph(next_state, params))
-    h_dot = (h_next - h) / params.dt
-    condition = h_dot + config.alpha * h
+    next_graph = env.graph(next_state, params)
+    h_next = cbf_values(weights["cbf"], next_graph)
+    condition = (h_next - h) / params.dt + config.alpha * h
+    if not config.unlabelled_h_dot_fits_cbf:
+        frozen = jax.lax.stop_gradient(weights["cbf"])
+        h_frozen = jax.lax.stop_gradient(h)
+        condition_for_policy = ((cbf_values(frozen, next_graph) - h_frozen) / params.dt
+                                + config.alpha * h_frozen)
+        condition = jnp.where(safe | unsafe, condition, condition_for_policy)
 
     # the QP label: each agent alone, linearising the target CBF in its own action at u_ref,
     # with the one backward pass that gcbf+qp uses at run time
