@@ -10,6 +10,7 @@ from mastl_cli.envs.dubins_car import DubinsCarParams
 from mastl_cli.envs.graph import AGENT, GOAL, LIDAR_HIT, N_NODE_TYPES, Graph, build_graph
 from mastl_cli.envs.lidar import LidarScan, lidar_scan
 from mastl_cli.envs.neighbours import Neighbours, nearest_neighbours
+from mastl_cli.envs.obstacle_grid import ObstacleGrid, attach_obstacle_grid
 from mastl_cli.envs.obstacles import Obstacles, sample_obstacles, signed_distance_to_obstacles
 from mastl_cli.envs.registry import ENVS, Env, get_env
 from mastl_cli.envs.safety import is_unsafe, min_agent_distance, min_obstacle_distance
@@ -19,7 +20,8 @@ from mastl_cli.envs.world import GOAL_MODES, EnvConfigError, EnvState, WorldPara
 __all__ = [
     "AGENT", "ENVS", "GOAL", "GOAL_MODES", "LIDAR_HIT", "N_NODE_TYPES", "DoubleIntegratorParams",
     "DubinsCarParams", "Env", "EnvConfigError", "EnvState", "Graph", "LidarScan", "Neighbours",
-    "Obstacles", "SingleIntegratorParams", "WorldParams", "build_graph", "get_env", "is_unsafe",
+    "ObstacleGrid", "Obstacles", "SingleIntegratorParams", "WorldParams", "attach_obstacle_grid",
+    "build_graph", "get_env", "is_unsafe",
     "lidar_scan", "min_agent_distance", "min_obstacle_distance", "nearest_neighbours",
     "sample_obstacles", "signed_distance_to_obstacles",
 ]

@@ -81,7 +81,8 @@ def build_graph(state: EnvState, params: WorldParams,
 
     goal_features = _static_point_embedding(state.goals, edge_dim) - receiver
 
-    scan = lidar_scan(positions, state.obstacles, params.n_rays, params.sensing_radius)
+    scan = lidar_scan(positions, state.obstacles, params.n_rays, params.sensing_radius,
+                      state.obstacle_grid)
     lidar_features = (_static_point_embedding(scan.hit_points, edge_dim)
                       - receiver[:, None, :])
     lidar_mask = scan.distances < params.sensing_radius

@@ -1,4 +1,5 @@
-"""LiDAR: rays from each agent against every obstacle side, vectorised over agents, rays, sides."""
+"""LiDAR: rays from each agent against obstacle sides (every side, or those of the obstacles an
+ObstacleGrid lists near the agent), vectorised over agents, rays, sides."""
 
 from __future__ import annotations
 
@@ -8,7 +9,8 @@ import jax.numpy as jnp
 from jax import Array
 
 from mastl_cli.envs.geometry import cross_2d
-from mastl_cli.envs.obstacles import Obstacles, obstacle_edges
+from mastl_cli.envs.obstacle_grid import ObstacleGrid, nearby_obstacles
+from mastl_cli.envs.obstacles import Obstacles, obstacle_corners, obstacle_edges
 
 
 class LidarScan(NamedTuple):
@@ -22,24 +24,41 @@ def ray_directions(n_rays: int) -> Array:
     return jnp.stack([jnp.cos(angles), jnp.sin(angles)], axis=-1)
 
 
-def lidar_scan(positions: Array, obstacles: Obstacles, n_rays: int, max_range: float) -> LidarScan:
+def lidar_scan(positions: Array, obstacles: Obstacles, n_rays: int, max_range: float,
+               grid: ObstacleGrid | None = None) -> LidarScan:
     """Cast n_rays rays of length max_range from each of the [N, 2] positions.
 
     Ray p + t d meets side a + s (b - a) where t = (a - p) x e / (d x e) and
     s = (a - p) x d / (d x e), with e = b - a; a hit needs t >= 0 and 0 <= s <= 1. Rays parallel
-    to a side never count as hitting it. Memory is N * n_rays * 4M floats.
+    to a side never count as hitting it. Memory is N * n_rays * 4M floats, or with `grid` (cells
+    at least max_range wide) N * n_rays * 4 * 9 * capacity, with the same result.
     """
+    if grid is None:
+        starts, ends = obstacle_edges(obstacles)
+        return _cast(positions, starts[None], ends[None], None, n_rays, max_range)
+    indices, mask = nearby_obstacles(grid, positions, obstacles.centers.shape[0])
+    corners = obstacle_corners(obstacles)[indices]  # [N, K, 4, 2]
+    n_agents = positions.shape[0]
+    starts = corners.reshape(n_agents, -1, 2)
+    ends = jnp.roll(corners, -1, axis=2).reshape(n_agents, -1, 2)
+    return _cast(positions, starts, ends, jnp.repeat(mask, 4, axis=1), n_rays, max_range)
+
+
+def _cast(positions: Array, starts: Array, ends: Array, side_mask: Array | None, n_rays: int,
+          max_range: float) -> LidarScan:
+    """starts, ends [1 or N, S, 2]: the sides each agent tests; side_mask [N, S] or None."""
     directions = ray_directions(n_rays)
-    starts, ends = obstacle_edges(obstacles)
-    sides = (ends - starts)[None, None, :, :]  # [1, 1, S, 2]
-    to_start = starts[None, None, :, :] - positions[:, None, None, :]  # [N, 1, S, 2]
+    sides = (ends - starts)[:, None, :, :]  # [., 1, S, 2]
+    to_start = starts[:, None, :, :] - positions[:, None, None, :]  # [N, 1, S, 2]
     ray = directions[None, :, None, :]  # [1, R, 1, 2]
-    denominator = cross_2d(ray, sides)  # [1, R, S]
+    denominator = cross_2d(ray, sides)  # [., R, S]
     parallel = denominator == 0
     safe_denominator = jnp.where(parallel, 1.0, denominator)
     along_ray = cross_2d(to_start, sides) / safe_denominator  # [N, R, S]
     along_side = cross_2d(to_start, ray) / safe_denominator
     hit = ~parallel & (along_ray >= 0) & (along_side >= 0) & (along_side <= 1)
+    if side_mask is not None:
+        hit &= side_mask[:, None, :]
     distances = jnp.min(along_ray, axis=-1, initial=max_range, where=hit)
     hit_points = positions[:, None, :] + distances[..., None] * directions[None, :, :]
     return LidarScan(distances=distances, hit_points=hit_points)

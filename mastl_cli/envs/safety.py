@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 from jax import Array
 
 from mastl_cli.envs.neighbours import nearest_neighbours
+from mastl_cli.envs.obstacle_grid import nearby_obstacles
 from mastl_cli.envs.obstacles import signed_distance_to_obstacles
 from mastl_cli.envs.world import EnvState, WorldParams
 
@@ -20,9 +22,19 @@ def min_agent_distance(state: EnvState, params: WorldParams) -> Array:
 
 def min_obstacle_distance(state: EnvState) -> Array:
     """[N] distance from each agent's centre to the nearest obstacle, <= 0 inside one (inf if
-    there are none)."""
-    distances = signed_distance_to_obstacles(state.agents[:, :2], state.obstacles)
-    return jnp.min(distances, axis=-1, initial=jnp.inf)
+    there are none). With an obstacle grid only the obstacles listed near the agent count: the
+    value is exact wherever the nearest obstacle is within a cell side (>= the sensing
+    radius) and at least that far otherwise (inf where none is listed)."""
+    positions = state.agents[:, :2]
+    grid = state.obstacle_grid
+    if grid is None:
+        distances = signed_distance_to_obstacles(positions, state.obstacles)
+        return jnp.min(distances, axis=-1, initial=jnp.inf)
+    indices, mask = nearby_obstacles(grid, positions, state.obstacles.centers.shape[0])
+    listed = jax.tree.map(lambda leaf: leaf[indices], state.obstacles)  # [N, K, ...]
+    distances = jax.vmap(lambda point, near: signed_distance_to_obstacles(point[None], near)[0])(
+        positions, listed)
+    return jnp.min(distances, axis=-1, initial=jnp.inf, where=mask)
 
 
 def is_unsafe(state: EnvState, params: WorldParams) -> Array:

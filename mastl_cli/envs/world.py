@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from mastl_cli.envs.obstacle_grid import ObstacleGrid
 from mastl_cli.envs.obstacles import Obstacles, sample_obstacles, signed_distance_to_obstacles
 from mastl_cli.errors import MastlError
 
@@ -87,6 +88,9 @@ class EnvState(NamedTuple):
     agents: Array  # [N, state_dim]; columns 0 and 1 are the position
     goals: Array  # [N, 2] goal positions
     obstacles: Obstacles
+    # the obstacles binned once per episode (envs.obstacle_grid.attach_obstacle_grid); None:
+    # every agent tests every obstacle
+    obstacle_grid: ObstacleGrid | None = None
 
 
 def sample_env_state(key: Array, params: WorldParams, n_agents: int, state_dim: int,

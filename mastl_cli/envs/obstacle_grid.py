@@ -1,0 +1,146 @@
+"""Obstacles binned into a uniform grid once per episode, so LiDAR and obstacle distances of an
+agent test only the obstacles near it: O(N) per step instead of O(N M).
+
+The grid covers [0, area_size]^2 with cells at least the sensing radius wide (positions and
+obstacle extents outside the area count in the border cells, as in `envs.neighbours`), so
+every obstacle within the sensing radius of an agent overlaps the agent's 3 x 3 block of
+cells. Each obstacle is listed in every cell its bounding box overlaps. The table has a fixed
+capacity per cell, chosen by `attach_obstacle_grid` from the scenes themselves (the fullest
+cell, rounded up to a power of two, so that scenes of similar density share one compiled
+shape): no cell ever overflows and the scans equal the dense path's. `build_obstacle_grid`
+with a smaller capacity than a cell needs keeps the first `capacity` and reports `overflow`.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import partial
+from typing import TYPE_CHECKING, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from mastl_cli.envs.obstacles import obstacle_corners
+
+if TYPE_CHECKING:  # world imports this module for EnvState's field
+    from mastl_cli.envs.world import EnvState, WorldParams
+
+# Same role as envs.neighbours': rounding of position / cell_side never splits a close pair.
+_CELL_SIDE_MARGIN = 1.001
+# Below this many obstacles the dense path is as cheap as the grid's 3 x 3 x capacity lookups.
+GRID_MIN_OBSTACLES = 64
+
+
+class ObstacleGrid(NamedTuple):
+    """Obstacle indices per cell; cells_per_side and capacity are the table's static shape."""
+
+    cell_obstacles: Array  # [cells_per_side, cells_per_side, capacity] int32, M where empty
+    cell_side: Array  # float scalar
+    overflow: Array  # bool scalar: some cell lists more obstacles than the capacity
+
+
+def cells_per_side(area_size: float, sensing_radius: float) -> int:
+    return max(1, math.floor(area_size / (sensing_radius * _CELL_SIDE_MARGIN)))
+
+
+def _covered_cells(corners: Array, cell_side: Array, n_cells: int) -> tuple[Array, Array]:
+    """(low [M, 2], high [M, 2]) cell coordinates of each obstacle's bounding box, clipped."""
+    low = jnp.floor(jnp.min(corners, axis=1) / cell_side)
+    high = jnp.floor(jnp.max(corners, axis=1) / cell_side)
+    clip = lambda c: jnp.clip(c, 0, n_cells - 1).astype(jnp.int32)
+    return clip(low), clip(high)
+
+
+def cell_counts(corners: Array, area_size: float, sensing_radius: float) -> Array:
+    """[cells_per_side^2] obstacles listed per cell, for corners [M, 4, 2]."""
+    n_cells = cells_per_side(area_size, sensing_radius)
+    cell_side = area_size / n_cells
+    low, high = _covered_cells(corners, jnp.asarray(cell_side), n_cells)
+    columns = jnp.arange(n_cells)
+    in_x = (columns[None, :] >= low[:, :1]) & (columns[None, :] <= high[:, :1])  # [M, n]
+    in_y = (columns[None, :] >= low[:, 1:]) & (columns[None, :] <= high[:, 1:])
+    return jnp.sum(in_y[:, :, None] & in_x[:, None, :], axis=0).reshape(-1)
+
+
+def build_obstacle_grid(corners: Array, area_size: float, sensing_radius: float, span: int,
+                        capacity: int) -> ObstacleGrid:
+    """The grid of obstacles with corners [M, 4, 2], each overlapping at most `span` cells along
+    an axis (more are left out). Jit-able (all arguments but `corners` static)."""
+    n_obstacles = corners.shape[0]
+    n_cells = cells_per_side(area_size, sensing_radius)
+    cell_side = jnp.asarray(area_size / n_cells, corners.dtype)
+    span = min(span, n_cells)
+    low, high = _covered_cells(corners, cell_side, n_cells)
+    offsets = jnp.arange(span)
+    xs = low[:, :1] + offsets[None, :]  # [M, span]
+    ys = low[:, 1:] + offsets[None, :]
+    valid = ((xs <= high[:, :1])[:, None, :] & (ys <= high[:, 1:])[:, :, None])  # [M, sy, sx]
+    cell_ids = jnp.where(valid, ys[:, :, None] * n_cells + xs[:, None, :], n_cells**2)
+    owners = jnp.broadcast_to(jnp.arange(n_obstacles)[:, None, None], cell_ids.shape)
+    cell_ids, owners = cell_ids.reshape(-1), owners.reshape(-1)
+    order = jnp.argsort(cell_ids, stable=True)
+    sorted_ids, sorted_owners = cell_ids[order], owners[order]
+    starts = jnp.searchsorted(sorted_ids, jnp.arange(n_cells**2), side="left")
+    ends = jnp.searchsorted(sorted_ids, jnp.arange(n_cells**2), side="right")
+    slots = starts[:, None] + jnp.arange(capacity)[None, :]
+    filled = slots < ends[:, None]
+    table = jnp.where(filled, sorted_owners[jnp.minimum(slots, sorted_owners.shape[0] - 1)],
+                      n_obstacles)
+    return ObstacleGrid(table.reshape(n_cells, n_cells, capacity).astype(jnp.int32), cell_side,
+                        jnp.any(ends - starts > capacity))
+
+
+def nearby_obstacles(grid: ObstacleGrid, positions: Array, n_obstacles: int
+                     ) -> tuple[Array, Array]:
+    """(indices [N, 9 capacity], mask) of the obstacles listed in each position's 3 x 3 block of
+    cells (an obstacle may appear more than once; masked slots hold index 0)."""
+    n_cells = grid.cell_obstacles.shape[0]
+    cell = jnp.clip(jnp.floor(positions / grid.cell_side), 0, n_cells - 1).astype(jnp.int32)
+    steps = jnp.arange(-1, 2)
+    xs = cell[:, :1] + steps[None, :]  # [N, 3]
+    ys = cell[:, 1:] + steps[None, :]
+    inside = ((xs >= 0) & (xs < n_cells))[:, None, :] & ((ys >= 0) & (ys < n_cells))[:, :, None]
+    listed = grid.cell_obstacles[jnp.clip(ys, 0, n_cells - 1)[:, :, None],
+                                 jnp.clip(xs, 0, n_cells - 1)[:, None, :]]  # [N, 3, 3, C]
+    mask = inside[..., None] & (listed < n_obstacles)
+    flat = lambda x: x.reshape(x.shape[0], -1)
+    return flat(jnp.where(mask, listed, 0)), flat(mask)
+
+
+def attach_obstacle_grid(states: EnvState, params: WorldParams) -> EnvState:
+    """Host-side, once per episode: `states` (one or a batch) with their obstacles binned, sized
+    from the scenes themselves (span and capacity) so that nothing is left out. Scenes with
+    fewer than GRID_MIN_OBSTACLES obstacles are returned as they are."""
+    obstacles = states.obstacles
+    n_obstacles = obstacles.centers.shape[-2]
+    if n_obstacles < GRID_MIN_OBSTACLES:
+        return states
+    batch = obstacles.centers.shape[:-2]
+    flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[len(batch):]), obstacles)
+    corners = jax.vmap(obstacle_corners)(flat)  # [B, M, 4, 2]
+    area, radius = params.area_size, params.sensing_radius
+    counts, span = _scene_sizes(corners, area, radius)
+    capacity = max(4, 1 << max(int(counts) - 1, 0).bit_length())  # a power of two
+    grid = _build_batch(corners, area, radius, int(span), capacity)
+    grid = jax.tree.map(lambda x: x.reshape(batch + x.shape[1:]), grid)
+    return states._replace(obstacle_grid=grid)
+
+
+@partial(jax.jit, static_argnums=(1, 2))
+def _scene_sizes(corners: Array, area_size: float, sensing_radius: float
+                 ) -> tuple[Array, Array]:
+    """(the fullest cell's count, the most cells a bounding box spans along an axis) over a
+    batch of corners [B, M, 4, 2]."""
+    n_cells = cells_per_side(area_size, sensing_radius)
+    low, high = _covered_cells(corners.reshape(-1, 4, 2), jnp.asarray(area_size / n_cells),
+                               n_cells)
+    counts = jax.vmap(lambda c: cell_counts(c, area_size, sensing_radius))(corners)
+    return jnp.max(counts), jnp.max(high - low) + 1
+
+
+@partial(jax.jit, static_argnums=(1, 2, 3, 4))
+def _build_batch(corners: Array, area_size: float, sensing_radius: float, span: int,
+                 capacity: int) -> ObstacleGrid:
+    return jax.vmap(lambda c: build_obstacle_grid(c, area_size, sensing_radius, span,
+                                                  capacity))(corners)
