@@ -62,3 +62,21 @@ def test_rates_match_a_numpy_account_of_the_run(env_name):
     assert 0 < stalled < away and rates["deadlock_rate"] == pytest.approx(stalled / away)
     assert rates["min_distance_p5"] == pytest.approx(np.percentile(np.array(closest), 5),
                                                      rel=1e-5)
+
+
+def test_binned_obstacles_give_the_same_run(monkeypatch):
+    """With 64 obstacles the run bins them (envs.obstacle_grid); with the threshold raised it
+    tests every obstacle: a controller that reads LiDAR must do the same in both."""
+    from mastl_cli.control.cbf_qp import CbfQpController
+    from mastl_cli.envs import obstacle_grid
+
+    env = get_env("si")
+    params = dataclasses.replace(env.params, area_size=6.0, n_obstacles=64)
+    config = GoalReachingConfig(max_steps=60, chunk=30)
+    controller = CbfQpController(env)
+    binned = goal_reaching(env, params, 8, [0, 1], controller, None, config)
+    monkeypatch.setattr(obstacle_grid, "GRID_MIN_OBSTACLES", 10**9)
+    dense = goal_reaching(env, params, 8, [0, 1], controller, None, config)
+    for name in ("safe", "finished", "finished_ever", "stalled_steps", "away_steps"):
+        np.testing.assert_array_equal(getattr(binned, name), getattr(dense, name), name)
+    np.testing.assert_allclose(binned.closest, dense.closest, atol=1e-5)

@@ -23,7 +23,14 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from mastl_cli.envs import Env, EnvState, WorldParams, min_agent_distance, min_obstacle_distance
+from mastl_cli.envs import (
+    Env,
+    EnvState,
+    WorldParams,
+    attach_obstacle_grid,
+    min_agent_distance,
+    min_obstacle_distance,
+)
 from mastl_cli.errors import MastlError
 
 FINISHED_AGENTS = ("yield", "stop")
@@ -156,7 +163,8 @@ def simulate(env: Env, params: WorldParams, env_states: EnvState, waypoints: Arr
     plan_length = waypoints.shape[2] - 1
     horizon = config.horizon(plan_length, interval)
     total = horizon + 1  # steps 0..T_h are checked
-    state = jax.vmap(start_following)(env_states, waypoints)
+    # obstacles do not move: bin them once per episode (a no-op for few obstacles)
+    state = jax.vmap(start_following)(attach_obstacle_grid(env_states, params), waypoints)
     chunks = []
     done = 0
     while done < total:

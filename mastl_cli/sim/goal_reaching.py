@@ -26,7 +26,14 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from mastl_cli.envs import Env, EnvState, WorldParams, is_unsafe, min_agent_distance
+from mastl_cli.envs import (
+    Env,
+    EnvState,
+    WorldParams,
+    attach_obstacle_grid,
+    is_unsafe,
+    min_agent_distance,
+)
 
 
 @dataclass(frozen=True)
@@ -101,6 +108,7 @@ def goal_reaching(env: Env, params: WorldParams, n_agents: int, seeds: Array,
     config.max_steps."""
     states = jax.vmap(lambda seed: env.reset(jax.random.PRNGKey(seed), params, n_agents,
                                              goals=config.goals))(jnp.asarray(seeds))
+    states = attach_obstacle_grid(states, params)  # once per episode; a no-op for few obstacles
     shape = states.goals.shape[:2]
     tally = Tally(jnp.zeros(shape, bool), jnp.zeros(shape, bool), jnp.full(shape, jnp.inf),
                   jnp.zeros(shape, jnp.int32), jnp.zeros(shape, jnp.int32))
