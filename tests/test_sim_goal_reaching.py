@@ -80,3 +80,15 @@ def test_binned_obstacles_give_the_same_run(monkeypatch):
     for name in ("safe", "finished", "finished_ever", "stalled_steps", "away_steps"):
         np.testing.assert_array_equal(getattr(binned, name), getattr(dense, name), name)
     np.testing.assert_allclose(binned.closest, dense.closest, atol=1e-5)
+
+
+def test_default_episode_length_fits_the_world():
+    from mastl_cli.sim.goal_reaching import default_max_steps
+
+    env = get_env("dubins")  # max_speed 0.8, dt 0.03
+    assert default_max_steps(env.params) == 1024  # area 4: the paper's test length
+    large = dataclasses.replace(env.params, area_size=32.0)
+    crossing = 32.0 * np.sqrt(2.0) / (0.8 * 0.03)  # the diagonal at top speed, in steps
+    assert default_max_steps(large) == int(np.ceil(2 * crossing))
+    # goals in the regions reach below the origin: the box grows to [-0.5, 32]
+    assert default_max_steps(large, "regions") == int(np.ceil(2 * crossing * 32.5 / 32.0))

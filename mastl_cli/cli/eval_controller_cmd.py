@@ -31,8 +31,11 @@ def eval_controller_command(
         help="random (uniform over the area, GCBF+'s test) or regions (each goal uniform in "
              "one of the paper's four 1 m boxes centred at (0, 0), (2, 2), (2, 0) and (0, 2), "
              "the box drawn uniformly: a crowd test). Goals stay 4 radii apart either way."),
-    max_steps: int = typer.Option(1024, "--max-steps", metavar="STEPS",
-                                  help="Steps per episode."),
+    max_steps: Optional[int] = typer.Option(
+        None, "--max-steps", metavar="STEPS",
+        help="Steps per episode (default: 1024, or twice the steps needed to cross the "
+             "diagonal of the box holding every start and goal at the env's speed limit, "
+             "whichever is more)."),
     controller: Optional[str] = typer.Option(
         None, "--controller", metavar="KIND",
         help="gcbf+ (default where a checkpoint exists), gcbf+qp (its policy filtered by its "
@@ -62,17 +65,22 @@ def eval_controller_command(
     from mastl_cli.control import resolve_controller
     from mastl_cli.control.detour import Detouring
     from mastl_cli.envs import GOAL_MODES, get_env
-    from mastl_cli.sim.goal_reaching import GoalReachingConfig, goal_reaching
+    from mastl_cli.sim.goal_reaching import (
+        GoalReachingConfig,
+        default_max_steps,
+        goal_reaching,
+    )
 
     env = get_env(env_name)
     if goals not in GOAL_MODES:
         raise MastlError(f"--goals must be one of {', '.join(GOAL_MODES)}, got {goals!r}")
-    if n_agents < 1 or seeds < 1 or max_steps < 1:
+    if n_agents < 1 or seeds < 1 or (max_steps is not None and max_steps < 1):
         raise MastlError("--n, --seeds and --max-steps must be at least 1")
     scale = math.sqrt(max(n_agents, 8) / 8)
     area = 4.0 * scale if area is None else area
     obstacles = round(8 * scale**2) if obstacles is None else obstacles
     params = dataclasses.replace(env.params, area_size=area, n_obstacles=obstacles)
+    max_steps = default_max_steps(params, goals) if max_steps is None else max_steps
     policy, weights, kind = resolve_controller(controller, env, checkpoint, detour,
                                                detour_agents)
     with progress_bar(f"{kind}: {seeds} episodes of {n_agents} agents, steps",

@@ -15,10 +15,18 @@ from mastl_cli.envs.obstacles import Obstacles, sample_obstacles, signed_distanc
 from mastl_cli.envs.registry import ENVS, Env, get_env
 from mastl_cli.envs.safety import is_unsafe, min_agent_distance, min_obstacle_distance
 from mastl_cli.envs.single_integrator import SingleIntegratorParams
-from mastl_cli.envs.world import GOAL_MODES, EnvConfigError, EnvState, WorldParams
+from mastl_cli.envs.world import (
+    GOAL_MODES,
+    GOAL_REGION_CENTRES,
+    GOAL_REGION_SIDE,
+    EnvConfigError,
+    EnvState,
+    WorldParams,
+)
 
 __all__ = [
-    "AGENT", "ENVS", "GOAL", "GOAL_MODES", "LIDAR_HIT", "N_NODE_TYPES", "DoubleIntegratorParams",
+    "AGENT", "ENVS", "GOAL", "GOAL_MODES", "GOAL_REGION_CENTRES", "GOAL_REGION_SIDE",
+    "LIDAR_HIT", "N_NODE_TYPES", "DoubleIntegratorParams",
     "DubinsCarParams", "Env", "EnvConfigError", "EnvState", "Graph", "LidarScan", "Neighbours",
     "ObstacleGrid", "Obstacles", "SingleIntegratorParams", "WorldParams", "attach_obstacle_grid",
     "build_graph", "get_env", "is_unsafe",

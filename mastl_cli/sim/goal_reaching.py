@@ -17,6 +17,7 @@ min_distance_p5: the 5th percentile over (episode, agent) pairs of each agent's 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import partial
 from typing import Callable, NamedTuple
@@ -27,6 +28,8 @@ import numpy as np
 from jax import Array
 
 from mastl_cli.envs import (
+    GOAL_REGION_CENTRES,
+    GOAL_REGION_SIDE,
     Env,
     EnvState,
     WorldParams,
@@ -34,6 +37,26 @@ from mastl_cli.envs import (
     is_unsafe,
     min_agent_distance,
 )
+
+# Episodes are at least as long as the GCBF+ paper's test (1024 steps), and in a larger area
+# last this many times the steps needed to cross the farthest start-goal distance at the speed
+# limit: the reference controllers slow down near the goal and around others.
+MIN_EPISODE_STEPS = 1024
+CROSSING_MARGIN = 2.0
+
+
+def default_max_steps(params: WorldParams, goals: str = "random") -> int:
+    """MIN_EPISODE_STEPS, or CROSSING_MARGIN times the steps to cross the diagonal of the box
+    that holds every start (the area) and goal (the area, or the goal regions) at
+    params.max_speed, whichever is more."""
+    low, high = 0.0, params.area_size
+    if goals == "regions":
+        half = GOAL_REGION_SIDE / 2
+        low = min(low, min(min(c) for c in GOAL_REGION_CENTRES) - half)
+        high = max(high, max(max(c) for c in GOAL_REGION_CENTRES) + half)
+    farthest = math.sqrt(2.0) * (high - low)
+    crossing = farthest / (params.max_speed * params.dt)
+    return max(MIN_EPISODE_STEPS, math.ceil(CROSSING_MARGIN * crossing))
 
 
 @dataclass(frozen=True)
