@@ -103,3 +103,24 @@ def test_graph_features_are_differentiable_in_agent_states():
             np.testing.assert_allclose(grad[index], float(difference), rtol=1e-5, atol=1e-6)
         assert jax.jit(env.graph)(state, params).lidar_mask.any()
     assert np.isfinite(grad).all()
+
+
+def test_a_scene_without_obstacles_has_no_lidar_slots_and_the_same_gnn_output():
+    from mastl_cli.nn.gnn import GnnConfig, apply_gnn, init_gnn
+
+    env = get_env("dubins")
+    params = env.params
+    state = random_state("dubins", 2, 12, 1.5)
+    bare = state._replace(obstacles=jax.tree.map(lambda x: x[:0], state.obstacles))
+    # one obstacle far outside everyone's sensing radius: n_rays slots, all masked
+    far = jax.tree.map(lambda x: x[:1], state.obstacles)
+    far = far._replace(centers=far.centers + 50.0)
+    graph_bare = env.graph(bare, params)
+    graph_far = env.graph(state._replace(obstacles=far), params)
+    k = params.max_neighbours
+    assert graph_bare.edge_features.shape[1] == k + 1
+    assert graph_far.edge_features.shape[1] == k + 1 + params.n_rays
+    assert not graph_far.lidar_mask.any()
+    weights = init_gnn(jax.random.PRNGKey(0), 4, GnnConfig(width=16, layers=2))
+    np.testing.assert_allclose(apply_gnn(weights, graph_bare), apply_gnn(weights, graph_far),
+                               rtol=1e-6, atol=1e-6)

@@ -1,7 +1,8 @@
 """The graph each agent sees, with fixed shapes for every env.
 
 Each agent is a receiver with K + 1 + n_rays incoming edge slots in a fixed order:
-[K nearest neighbours within the sensing radius | its own goal | n_rays LiDAR hits]. A GNN
+[K nearest neighbours within the sensing radius | its own goal | n_rays LiDAR hits]; a scene
+without obstacles has no LiDAR slots. A GNN
 attends over axis 1 of `edge_features`, masking with `edge_mask`, so its cost is linear in N.
 Large teams find their K nearest through a cell list, so building the graph is linear in N too
 (see `mastl_cli.envs.neighbours`).
@@ -81,7 +82,10 @@ def build_graph(state: EnvState, params: WorldParams,
 
     goal_features = _static_point_embedding(state.goals, edge_dim) - receiver
 
-    scan = lidar_scan(positions, state.obstacles, params.n_rays, params.sensing_radius,
+    # without obstacles every LiDAR slot would be masked: leave them out (the GNN shares its
+    # weights over slots and gives masked ones no weight, so its output is the same)
+    n_rays = params.n_rays if state.obstacles.centers.shape[0] else 0
+    scan = lidar_scan(positions, state.obstacles, n_rays, params.sensing_radius,
                       state.obstacle_grid)
     lidar_features = (_static_point_embedding(scan.hit_points, edge_dim)
                       - receiver[:, None, :])
@@ -91,7 +95,7 @@ def build_graph(state: EnvState, params: WorldParams,
         [neighbour_features, goal_features[:, None, :], lidar_features], axis=1)
     edge_mask = jnp.concatenate(
         [neighbours.mask, jnp.ones((n_agents, 1), dtype=bool), lidar_mask], axis=1)
-    slot_types = jnp.array([AGENT] * n_neighbours + [GOAL] + [LIDAR_HIT] * params.n_rays)
+    slot_types = jnp.array([AGENT] * n_neighbours + [GOAL] + [LIDAR_HIT] * n_rays)
     sender_types = jnp.broadcast_to(jax.nn.one_hot(slot_types, N_NODE_TYPES, dtype=agents.dtype),
                                     (n_agents, slot_types.shape[0], N_NODE_TYPES))
     return Graph(edge_features=jnp.where(edge_mask[..., None], edge_features, 0.0),

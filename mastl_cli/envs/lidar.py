@@ -20,7 +20,7 @@ class LidarScan(NamedTuple):
 
 def ray_directions(n_rays: int) -> Array:
     """[n_rays, 2] unit vectors at angles 2 pi k / n_rays."""
-    angles = jnp.arange(n_rays) * (2 * jnp.pi / n_rays)
+    angles = jnp.arange(n_rays) * (2 * jnp.pi / max(n_rays, 1))
     return jnp.stack([jnp.cos(angles), jnp.sin(angles)], axis=-1)
 
 
