@@ -36,6 +36,7 @@ from mastl_cli.envs import (
     attach_obstacle_grid,
     is_unsafe,
     min_agent_distance,
+    min_obstacle_distance,
 )
 
 # Episodes are at least as long as the GCBF+ paper's test (1024 steps), and in a larger area
@@ -103,9 +104,13 @@ def _tally_step(tally: Tally, state: EnvState, moved: EnvState, params: WorldPar
     at_goal = gap < config.goal_tolerance
     speed = jnp.linalg.norm(moved.agents[:, :2] - state.agents[:, :2], axis=-1) / params.dt
     stalled = ~at_goal & (speed < config.stall_speed * params.max_speed)
-    return Tally(tally.unsafe | is_unsafe(state, params), tally.reached | at_goal,
-                 jnp.minimum(tally.closest, min_agent_distance(state, params)),
-                 tally.stalled_steps + stalled, tally.away_steps + ~at_goal)
+    # one neighbour search serves both the closest approach and the collision check
+    closest = min_agent_distance(state, params)
+    unsafe = (closest < 2 * params.agent_radius) | (
+        min_obstacle_distance(state) < params.agent_radius)
+    return Tally(tally.unsafe | unsafe, tally.reached | at_goal,
+                 jnp.minimum(tally.closest, closest), tally.stalled_steps + stalled,
+                 tally.away_steps + ~at_goal)
 
 
 @partial(jax.jit, static_argnames=("env", "params", "controller", "steps", "config"))
