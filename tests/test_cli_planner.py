@@ -52,6 +52,13 @@ def test_plan_json_is_deterministic_and_fits_any_n(trained, tmp_path):
     assert texts[0]["waypoints"] == texts[1]["waypoints"]
     assert np.asarray(texts[0]["waypoints"]).shape == (5, 5, 2)
     assert texts[0]["planner"] == "gnn-ode" and texts[0]["planning_time_s"] > 0
+    assert texts[0]["agent_status"] == ["ok"] * 5
+    robustness = np.asarray(texts[0]["plan_robustness"])
+    assert robustness.shape == (5,) and np.isfinite(robustness).all()
+    steps = np.diff(np.asarray(texts[0]["waypoints"]), axis=1)
+    np.testing.assert_allclose(texts[0]["plan_length_m"],
+                               np.linalg.norm(steps, axis=-1).sum(axis=1), rtol=1e-6)
+    assert f"plan_satisfied_rate {np.mean(robustness > 0):.3f}" in result.stderr
     other_seed = invoke("plan", spec, "--env", "si", "--n", "5", "--seed", "8", "--checkpoint",
                         planner, "--repeats", "1")
     assert json.loads(other_seed.stdout)["waypoints"] != texts[0]["waypoints"]
@@ -122,6 +129,8 @@ def test_milp_plans_carry_each_agents_status(tmp_path):
     assert result.exit_code == 0, result.output
     plan = json.loads(result.stdout)
     assert plan["agent_status"] == ["optimal", "optimal"] and plan["planner"] == "milp"
+    # planned in regions shrunk to 0.3, scored on the spec's own: well inside, so satisfied
+    assert min(plan["plan_robustness"]) > 0 and "plan_satisfied_rate 1.000" in result.stderr
     assert np.asarray(plan["waypoints"]).shape == (2, 5, 2)
     shared = json.loads(invoke("plan", spec, "--env", "dubins", "--n", "3", "--planner",
                                "milp-shared").stdout)

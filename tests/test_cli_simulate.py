@@ -1,6 +1,7 @@
 """`mastl simulate` and `mastl render` through CliRunner, on hand-written plans."""
 
 import csv
+import dataclasses
 import json
 from pathlib import Path
 
@@ -17,7 +18,6 @@ from tests.conftest import invoke
 ROOT = Path(__file__).resolve().parent.parent
 def make_plan(env_name="si", n=3, seed=0, length=None, obstacles=0) -> Plan:
     """A plan whose waypoints walk each agent through A, B, C of specs/seq.stl."""
-    import dataclasses
 
     env = get_env(env_name)
     params = dataclasses.replace(env.params, n_obstacles=obstacles)
@@ -142,6 +142,7 @@ def _edited(plan_file, tmp_path, change):
     (lambda d: d.update(version=7), "version 7"),
     (lambda d: d["spec"].update(text=d["spec"]["text"] + "#"), "edited by hand"),
     (lambda d: d.pop("start_states"), "has no 'start_states'"),
+    (lambda d: d.update(plan_robustness=[0.1]), "'plan_robustness' must have shape [3]"),
 ])
 def test_bad_plan_is_one_sentence(plan_file, tmp_path, change, message):
     out = tmp_path / "run.csv"
@@ -174,3 +175,9 @@ def test_plan_json_round_trip():
     again = plan_from_dict(json.loads(plan_to_json(plan)))
     assert plan_to_dict(again) == plan_to_dict(plan)
     assert again.length == 15 and again.n_agents == 2
+    assert again.plan_robustness is None  # optional: plans written before it still read
+    measured = dataclasses.replace(plan, plan_robustness=(0.25, float("-inf")),
+                                   plan_length_m=(3.5, 0.0), agent_status=("ok", "ok"))
+    data = json.loads(plan_to_json(measured))
+    assert data["plan_robustness"] == [0.25, -1e6] and data["plan_length_m"] == [3.5, 0.0]
+    assert plan_from_dict(data).plan_robustness == (0.25, -1e6)

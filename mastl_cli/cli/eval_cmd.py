@@ -66,8 +66,11 @@ def eval_command(
     published numbers, and draw bar charts with error bars.
 
     Planning time: learned planners warm (block_until_ready), the MILP as the sum of its
-    cold per-agent solves. Ctrl-C keeps the finished cells; --resume skips the rows already
-    written.
+    cold per-agent solves. Each episode also records its plans before any robot moves:
+    plan_satisfied_rate (the share of agents whose waypoints satisfy the spec, exact
+    robustness > 0), plan_length_m (the agents' mean waypoint path length) and outside_rate
+    (the share of waypoints beyond the area grown by 0.5 m). Ctrl-C keeps the finished cells;
+    --resume skips the rows already written.
     """
     if seeds < 1 or obstacles < 0 or not time_limit > 0 or threads < 1:
         raise MastlError("--seeds and --threads must be >= 1, --obstacles >= 0 and "
@@ -153,7 +156,9 @@ def eval_command(
                                    follow=follow)
             rows += [EpisodeRow(names[i], env.name, n, s.seed, planner, s.planning_time_s,
                                 s.finish_rate, s.safety_rate, s.success_rate, s.ttr,
-                                obstacles, controller_kind, finished_agents) for s in scores]
+                                obstacles, controller_kind, finished_agents,
+                                s.plan_satisfied_rate, s.plan_length_m, s.outside_rate)
+                     for s in scores]
             write_episodes(episodes_path, rows)
             finished += len(cell_seeds)
             on_progress(finished, len(jobs))

@@ -47,8 +47,11 @@ def plan_command(
     planning_time_s is the warm mean over --repeats runs (block_until_ready) for the learned
     planners, and the sum of the cold per-agent solves for milp (one MILP per agent from its
     own start, STLPY) and milp-shared (one plan from the first region's centre for all agents,
-    STLPY(S)); agent_status then holds each solve's status. The same seed gives bit-identical
-    waypoints.
+    STLPY(S)); agent_status then holds each solve's status ("ok" for a learned plan).
+    plan_robustness is each agent's exact robustness on the spec's own regions and
+    plan_length_m its waypoint path length; stderr shows plan_satisfied_rate (the share with
+    robustness > 0) and outside_rate (the share of waypoints beyond the area grown by 0.5 m).
+    The same seed gives bit-identical waypoints.
     """
     from mastl_cli.cli.outputs import check_writable
 
@@ -72,6 +75,7 @@ def plan_command(
     from mastl_cli.io.atomic import atomic_write_text
     from mastl_cli.io.plan_json import Plan, plan_to_json
     from mastl_cli.planning.episodes import planning_episode, planning_params
+    from mastl_cli.planning.measures import plan_measures
 
     spec = load_spec(spec_path)
     env = get_env(env_name)
@@ -88,6 +92,8 @@ def plan_command(
     else:
         waypoints, seconds, status = _learned_plan(spec, env, params, episode, planner,
                                                    checkpoint, repeats)
+        status = ("ok",) * n_agents
+    measures = plan_measures(spec, waypoints, area)
     plan = Plan(spec_path=str(spec_path), spec_text=spec.source, env=env.name, seed=seed,
                 interval=spec.plan.interval, planner=planner, area_size=area,
                 obstacle_centers=np.asarray(episode.obstacles.centers, np.float64),
@@ -95,8 +101,13 @@ def plan_command(
                 obstacle_angles=np.asarray(episode.obstacles.angles, np.float64),
                 start_states=np.asarray(episode.agents, np.float64),
                 waypoints=np.asarray(waypoints, np.float64), planning_time_s=seconds,
-                agent_status=status)
+                agent_status=status, plan_robustness=tuple(measures.robustness.tolist()),
+                plan_length_m=tuple(measures.length_m.tolist()))
     text = plan_to_json(plan)
+    typer.echo(f"plan_satisfied_rate {float(measures.satisfied_rate):.3f} "
+               f"({int(np.sum(measures.robustness > 0))} of {n_agents} agents' waypoints satisfy "
+               f"the spec), mean plan_length_m {float(np.mean(measures.length_m)):.2f}, "
+               f"outside_rate {float(measures.outside_rate):.3f}", err=True)
     if output is None:
         typer.echo(text, nl=False)
     else:

@@ -24,10 +24,13 @@ from mastl_cli.io.atomic import atomic_output
 
 EPISODE_COLUMNS = ("spec", "env", "n", "seed", "planner", "planning_time_s", "finish_rate",
                    "safety_rate", "success_rate", "ttr", "obstacles", "controller",
-                   "finished_agents")
-# files written before finished agents could yield: every agent stopped when it finished
-_LEGACY_COLUMNS = EPISODE_COLUMNS[:-1]
-RATE_COLUMNS = ("finish_rate", "safety_rate", "success_rate")
+                   "finished_agents", "plan_satisfied_rate", "plan_length_m", "outside_rate")
+# Older files hold a prefix of the columns: without finished_agents (every agent stopped when
+# it finished), or without the plan measures (read as unknown).
+_OLDEST_COLUMNS = EPISODE_COLUMNS[:12]
+RATE_COLUMNS = ("finish_rate", "safety_rate", "success_rate", "plan_satisfied_rate",
+                "outside_rate")
+_OPTIONAL_COLUMNS = ("ttr", "plan_satisfied_rate", "plan_length_m", "outside_rate")
 
 EpisodeKey = tuple[str, str, int, str, int]  # (spec, env, n, planner, seed)
 CellKey = tuple[str, str, int, str]  # (spec, env, n, planner)
@@ -60,6 +63,10 @@ class EpisodeRow:
     obstacles: int
     controller: str
     finished_agents: str = "stop"  # mastl_cli.sim.FINISHED_AGENTS
+    # mastl_cli.planning.measures; None in files written before they were measured
+    plan_satisfied_rate: float | None = None
+    plan_length_m: float | None = None  # mean over the agents
+    outside_rate: float | None = None
 
     @property
     def key(self) -> EpisodeKey:
@@ -95,7 +102,8 @@ def read_episodes(path: str | Path) -> list[EpisodeRow]:
         if header is None:
             raise EvalFileError(f"episodes file {path} is empty; its first line must be the "
                                 f"header {','.join(EPISODE_COLUMNS)}")
-        if tuple(header) not in (EPISODE_COLUMNS, _LEGACY_COLUMNS):
+        known = len(_OLDEST_COLUMNS) <= len(header) <= len(EPISODE_COLUMNS)
+        if not known or tuple(header) != EPISODE_COLUMNS[:len(header)]:
             raise EvalFileError(f"{path}:1: the header is {','.join(header)}, not the episodes "
                                 f"header {','.join(EPISODE_COLUMNS)}")
         return [_parse_episode(path, reader.line_num, cells, tuple(header))
@@ -139,7 +147,7 @@ def _parse_episode(path: Path, line: int, cells: list[str],
             if not cell:
                 raise EvalFileError(f"{path}:{line}: column {name} is empty")
             values[name] = cell
-        elif name == "ttr" and cell == "":
+        elif name in _OPTIONAL_COLUMNS and cell == "":
             values[name] = None
         elif name in _INT_COLUMNS:
             values[name] = _parse_number(path, line, name, cell, int, "a whole number")
@@ -163,7 +171,8 @@ def _parse_number(path: Path, line: int, name: str, cell: str, kind: type, what:
 
 # ---------------------------------------------------------------------------------- summary
 
-_STAT_METRICS = ("planning_time_s", "finish_rate", "safety_rate", "success_rate", "ttr")
+_STAT_METRICS = ("planning_time_s", "finish_rate", "safety_rate", "success_rate", "ttr",
+                 "plan_satisfied_rate", "plan_length_m", "outside_rate")
 
 
 @dataclass(frozen=True)
@@ -189,6 +198,13 @@ class CellSummary:
     ttr_episodes: int
     ttr_mean: float | None
     ttr_std: float | None
+    # None where the episodes predate the plan measures
+    plan_satisfied_rate_mean: float | None = None
+    plan_satisfied_rate_std: float | None = None
+    plan_length_m_mean: float | None = None
+    plan_length_m_std: float | None = None
+    outside_rate_mean: float | None = None
+    outside_rate_std: float | None = None
 
     @property
     def cell(self) -> CellKey:

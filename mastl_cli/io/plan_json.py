@@ -11,7 +11,12 @@ Schema (format "mastl-plan", version 1; documented in man/mastl-plan.5):
   start_states  [n][state_dim]: each agent's state at step 0
   waypoints     [n][T+1][2]: spec time t = waypoint t, for every planner
   planning_time_s   seconds the planner took (warm, for learned planners)
-  agent_status  optional [n] strings: what happened per agent (e.g. a MILP's solver status)
+  agent_status  optional [n] strings: what happened per agent ("ok" for a learned plan, a
+                MILP's solver status)
+  plan_robustness   optional [n] floats: the exact robustness of each agent's waypoints on the
+                spec's own regions (> 0: the waypoints satisfy it); a spec that holds or fails
+                whatever the waypoints is written as +-ROBUSTNESS_BOUND
+  plan_length_m     optional [n] floats: each agent's waypoint path length
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from mastl_cli.errors import MastlError, read_user_file
 
 FORMAT = "mastl-plan"
 VERSION = 1
+ROBUSTNESS_BOUND = 1e6  # JSON has no infinity
 
 
 class PlanError(MastlError):
@@ -51,6 +57,8 @@ class Plan:
     planning_time_s: float
     agent_status: tuple[str, ...] | None = None
     spec_sha256: str = field(default="")
+    plan_robustness: tuple[float, ...] | None = None
+    plan_length_m: tuple[float, ...] | None = None
 
     def __post_init__(self):
         if not self.spec_sha256:
@@ -91,6 +99,11 @@ def plan_to_dict(plan: Plan) -> dict:
     }
     if plan.agent_status is not None:
         data["agent_status"] = list(plan.agent_status)
+    if plan.plan_robustness is not None:
+        data["plan_robustness"] = [float(np.clip(value, -ROBUSTNESS_BOUND, ROBUSTNESS_BOUND))
+                                   for value in plan.plan_robustness]
+    if plan.plan_length_m is not None:
+        data["plan_length_m"] = [float(value) for value in plan.plan_length_m]
     return data
 
 
@@ -162,6 +175,8 @@ def plan_from_dict(data, where: str = "the plan") -> Plan:
     if status is not None and (not isinstance(status, list) or len(status) != n
                                or not all(isinstance(s, str) for s in status)):
         raise PlanError(f"{where}: 'agent_status' must be a list of {n} strings")
+    measures = {key: tuple(_array(data, key, (n,), where).tolist()) if key in data else None
+                for key in ("plan_robustness", "plan_length_m")}
     plan = Plan(
         spec_path=str(spec.get("path", "")), spec_text=spec["text"],
         env=_field(data, "env", str, where), seed=_field(data, "seed", int, where),
@@ -169,7 +184,7 @@ def plan_from_dict(data, where: str = "the plan") -> Plan:
         area_size=_field(data, "area_size", float, where), obstacle_centers=centers,
         obstacle_half_sizes=half_sizes, obstacle_angles=angles, start_states=starts,
         waypoints=waypoints, planning_time_s=_field(data, "planning_time_s", float, where),
-        agent_status=None if status is None else tuple(status))
+        agent_status=None if status is None else tuple(status), **measures)
     recorded = spec.get("sha256")
     if recorded is not None and recorded != plan.spec_sha256:
         raise PlanError(f"{where}: its spec text does not match its spec sha256; the file was "

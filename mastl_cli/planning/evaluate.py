@@ -23,6 +23,7 @@ from mastl_cli.envs import Env, EnvState, WorldParams
 from mastl_cli.errors import MastlError
 from mastl_cli.planning.checkpoints import load_learned_planner, spec_name
 from mastl_cli.planning.episodes import planning_episodes
+from mastl_cli.planning.measures import plan_measures
 from mastl_cli.planning.planner import PLANNERS as LEARNED_PLANNERS
 from mastl_cli.planning.timing import time_warm
 from mastl_cli.sim import FollowConfig, agent_outcomes, simulate, summarize
@@ -46,6 +47,9 @@ class EpisodeScore(NamedTuple):
     safety_rate: float
     success_rate: float
     ttr: float | None
+    plan_satisfied_rate: float  # share of agents whose waypoints satisfy the spec
+    plan_length_m: float  # mean over agents of the waypoint path length
+    outside_rate: float  # share of waypoints beyond the area grown by OUTSIDE_MARGIN
 
 
 def plan_cell(spec: Spec, env: Env, params: WorldParams, planner: str, episodes: EnvState,
@@ -127,13 +131,17 @@ def evaluate_cell(spec: Spec, env: Env, params: WorldParams, planner: str, n_age
     episodes = planning_episodes(env, params, n_agents, seeds)
     plans = plan_cell(spec, env, params, planner, episodes, checkpoint=checkpoint,
                       milp_config=milp_config, timing_repeats=timing_repeats)
+    measures = plan_measures(spec, plans.waypoints, params.area_size)
     outcome = run_episodes(env, params, spec, episodes, plans.waypoints, controller,
                            controller_weights, follow, on_progress)
     scores = []
     for i, seed in enumerate(seeds):
         summary = summarize(jax.tree.map(lambda a: a[i], outcome))
         scores.append(EpisodeScore(seed, plans.planning_time_s[i], summary.finish_rate,
-                                   summary.safety_rate, summary.success_rate, summary.ttr))
+                                   summary.safety_rate, summary.success_rate, summary.ttr,
+                                   float(measures.satisfied_rate[i]),
+                                   float(np.mean(measures.length_m[i])),
+                                   float(measures.outside_rate[i])))
     return scores
 
 

@@ -1,0 +1,42 @@
+"""What a plan is worth before any robot moves: its exact robustness on the spec, its length,
+and how much of it leaves the workspace."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import numpy as np
+
+from mastl_cli.dsl.spec import Spec
+from mastl_cli.stl import compile_spec
+
+# A waypoint counts as outside the workspace beyond the area grown by this much (m): a car
+# may swing a little past the border, but not leave the arena.
+OUTSIDE_MARGIN = 0.5
+
+
+class PlanMeasures(NamedTuple):
+    robustness: np.ndarray  # [..., N]: exact robustness of each agent's waypoints
+    length_m: np.ndarray  # [..., N]: the waypoint path's length
+    outside_rate: np.ndarray  # [...]: share of waypoints outside the grown area
+
+    @property
+    def satisfied_rate(self) -> np.ndarray:
+        """[...]: share of agents whose waypoints satisfy the spec (robustness > 0)."""
+        return np.mean(self.robustness > 0, axis=-1)
+
+
+def plan_measures(spec: Spec, waypoints, area_size: float) -> PlanMeasures:
+    """Measures of waypoints [..., N, T+1, 2] (spec time t = waypoint t) on the spec's own
+    regions (a MILP that planned in shrunken regions is scored on the real ones)."""
+    waypoints = np.asarray(waypoints, np.float32)
+    robustness = np.asarray(jax.jit(compile_spec(spec).robustness)(waypoints), np.float64)
+    steps = np.diff(waypoints.astype(np.float64), axis=-2)
+    length = np.sum(np.linalg.norm(steps, axis=-1), axis=-1)
+    low, high = -OUTSIDE_MARGIN, area_size + OUTSIDE_MARGIN
+    outside = np.any((waypoints < low) | (waypoints > high), axis=-1)  # [..., N, T+1]
+    return PlanMeasures(robustness, length, np.mean(outside, axis=(-2, -1)))
+
+
+__all__ = ["OUTSIDE_MARGIN", "PlanMeasures", "plan_measures"]
