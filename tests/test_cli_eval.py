@@ -35,8 +35,13 @@ def test_a_tiny_sweep_writes_episodes_summary_and_a_table(setup):
     assert sorted((r.planner, r.seed) for r in rows) == [
         (p, s) for p in ("gnn-ode", "milp-shared", "ode") for s in (0, 1)]
     assert all(r.spec == "tiny" and r.n == 2 and r.planning_time_s > 0 for r in rows)
+    assert all(r.plan_satisfied_rate in (0.0, 0.5, 1.0) and r.plan_length_m > 0
+               and 0 <= r.outside_rate <= 1 for r in rows)
+    # the shared MILP plan sits inside the regions: its waypoints satisfy the spec
+    assert all(r.plan_satisfied_rate == 1.0 for r in rows if r.planner == "milp-shared")
     summary = (out / "summary.csv").read_text().splitlines()
     assert len(summary) == 1 + 3
+    assert "plan_satisfied_rate_mean" in summary[0].split(",")
     assert "success (%)" in result.stdout and "milp-shared" in result.stdout
     # before it starts: the cells, and the MILP's worst case (one shared solve per cell)
     assert "cells to run" in result.stderr and "gnn-ode 2, ode 2, milp-shared 2" in result.stderr
