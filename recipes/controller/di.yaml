@@ -1,8 +1,10 @@
 about: >-
-  GCBF+ for crowds (issue I): 8 agents per episode and, in 8 of the 16 episodes, goals in the
-  paper's four 1 m regions, so that agents meet in crowds and those at their goals give way;
-  a neighbour counts as closing in (unsafe) within 3 agent radii, as in GCBF+'s code, not 4.
-  Everything else is the env's default (mastl_cli/control/gcbf.py: default_config).
+  GCBF+ for crowds (issue I), as for dubins: 8 agents per episode and, in 8 of the 16
+  episodes, goals in the paper's four 1 m regions; a neighbour counts as closing in (unsafe)
+  within 3 agent radii; states that held an unsafe agent are replayed (512 kept, 16 in every
+  minibatch), as GCBF+'s code keeps its unsafe buffer, since after about 500 iterations the
+  rollouts hold none. Everything else is the env's default (mastl_cli/control/gcbf.py:
+  default_config).
 env: di
 network: {cone_reach: 3.0}
-training: {n_agents: 8, crowded_envs: 8, iterations: 6000}
+training: {n_agents: 8, crowded_envs: 8, iterations: 6000, unsafe_replay: 512, unsafe_batch: 16}
