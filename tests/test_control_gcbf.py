@@ -214,11 +214,12 @@ def test_unsafe_replay_keeps_only_unsafe_states_and_wraps_around():
     capacity, most = 5, 3
     states, safe = _labelled_states(8)
     replay = empty_replay(jax.tree.map(lambda x: x[0], states), 2, capacity)
+    push = jax.jit(lambda *args: push_unsafe(*args, most))
     kept = []  # the slots written, in order
     cursor = 0
     for round_, unsafe_rows in enumerate([[1, 6], [0, 2, 4, 7], [], [3]]):
         unsafe = jnp.zeros((8, 2), bool).at[jnp.asarray(unsafe_rows, int), 1].set(True)
-        replay = push_unsafe(replay, states, safe, unsafe, jax.random.PRNGKey(round_), most)
+        replay = push(replay, states, safe, unsafe, jax.random.PRNGKey(round_))
         assert int(replay.cursor) == (cursor + min(len(unsafe_rows), most)) % capacity
         for k in range(min(len(unsafe_rows), most)):
             slot = (cursor + k) % capacity
@@ -242,21 +243,28 @@ def test_unsafe_replay_draws_unlabelled_copies_before_anything_is_written():
     assert bool(jnp.all(drawn.agents == states.agents[1]))
 
 
-@pytest.mark.parametrize("fits", [True, False])
-def test_unlabelled_h_dot_moves_the_cbf_only_where_configured(fits):
-    env, params, state = _crowded_dubins()
-    config = dataclasses.replace(TINY, unlabelled_h_dot_fits_cbf=fits, coef_h_dot=1.0,
-                                 margin=10.0)  # a margin that keeps every h_dot hinge active
-    weights = init_weights(jax.random.PRNGKey(1), env, config)
-    batch = jax.tree.map(lambda x: x[None], state)
-    unlabelled = jnp.zeros((1, 6), bool)
-    grads = jax.grad(lambda w: gcbf_loss(w, weights["cbf"], batch, unlabelled, unlabelled,
-                                         env, params, config)[0])(weights)
-    cbf_norm = float(optax.tree.norm(grads["cbf"]))
-    assert float(optax.tree.norm(grads["policy"])) > 1e-6  # the policy always learns
-    assert (cbf_norm > 1e-6) if fits else (cbf_norm == 0.0)
-    # a labelled agent's hinge moves the CBF either way
+def test_unlabelled_h_dot_moves_the_cbf_only_where_configured():
+    env = get_env("si")
+    params = dataclasses.replace(env.params, n_rays=4)
+    agents = jnp.asarray([[1.0, 1.0], [1.2, 1.05], [0.9, 1.25]])
+    batch = jax.tree.map(lambda x: x[None], scene(env, agents))
+    unlabelled = jnp.zeros((1, 3), bool)
     safe = unlabelled.at[0, 0].set(True)
-    labelled = jax.grad(lambda w: gcbf_loss(w, weights["cbf"], batch, safe, unlabelled, env,
-                                            params, config)[0])(weights)
-    assert float(optax.tree.norm(labelled["cbf"])) > 1e-6
+    norms = {}
+    for fits in (True, False):
+        # a margin that keeps every h_dot hinge active
+        config = dataclasses.replace(TINY, unlabelled_h_dot_fits_cbf=fits, coef_h_dot=1.0,
+                                     margin=10.0)
+        weights = init_weights(jax.random.PRNGKey(1), env, config)
+
+        @jax.jit
+        def grads(labels, config=config, weights=weights):
+            return jax.grad(lambda w: gcbf_loss(w, weights["cbf"], batch, labels, unlabelled,
+                                                env, params, config)[0])(weights)
+
+        unlabelled_grads, labelled_grads = grads(unlabelled), grads(safe)
+        norms[fits] = [float(optax.tree.norm(g)) for g in (
+            unlabelled_grads["cbf"], unlabelled_grads["policy"], labelled_grads["cbf"])]
+    assert norms[True][0] > 1e-6 and norms[False][0] == 0.0  # the CBF, unlabelled agents
+    assert min(norms[True][1], norms[False][1]) > 1e-6  # the policy always learns
+    assert min(norms[True][2], norms[False][2]) > 1e-6  # a labelled agent moves the CBF
