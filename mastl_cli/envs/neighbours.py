@@ -53,7 +53,7 @@ def nearest_neighbours(positions: Array, radius: float, k: int, area_size: float
     lists candidates.
     """
     n_agents = positions.shape[0]
-    sparse_enough = 4 * n_agents <= cell_capacity * _cells_per_side(radius, area_size)**2
+    sparse_enough = 4 * n_agents <= cell_capacity * grid_cells_per_side(radius, area_size)**2
     if n_agents > 9 * cell_capacity and sparse_enough:
         return nearest_neighbours_cell_list(positions, radius, k, area_size, cell_capacity)
     return nearest_neighbours_dense(positions, radius, k)
@@ -74,7 +74,7 @@ def nearest_neighbours_cell_list(positions: Array, radius: float, k: int, area_s
     in the border cells, which keeps the search exact for them too (clipping never moves two
     points apart). See the module docstring for when candidates are dropped."""
     n_agents = positions.shape[0]
-    cells_per_side = _cells_per_side(radius, area_size)
+    cells_per_side = grid_cells_per_side(radius, area_size)
     cell_side = area_size / cells_per_side
     cell_xy = jnp.clip(jnp.floor(positions / cell_side), 0, cells_per_side - 1).astype(jnp.int32)
     column, row = cell_xy[:, 0], cell_xy[:, 1]
@@ -103,7 +103,9 @@ def nearest_neighbours_cell_list(positions: Array, radius: float, k: int, area_s
                           radius)
 
 
-def _cells_per_side(radius: float, area_size: float) -> int:
+def grid_cells_per_side(radius: float, area_size: float) -> int:
+    """Cells per side of a grid over [0, area_size]^2 whose cells are at least `radius` wide
+    (also the obstacle grid's, envs.obstacle_grid)."""
     return max(1, min(math.floor(area_size / (radius * _CELL_SIDE_MARGIN)), _MAX_CELLS_PER_SIDE))
 
 

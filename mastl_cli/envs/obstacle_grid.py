@@ -13,7 +13,6 @@ with a smaller capacity than a cell needs keeps the first `capacity` and reports
 
 from __future__ import annotations
 
-import math
 from functools import partial
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -21,13 +20,12 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from mastl_cli.envs.neighbours import grid_cells_per_side
 from mastl_cli.envs.obstacles import obstacle_corners
 
 if TYPE_CHECKING:  # world imports this module for EnvState's field
     from mastl_cli.envs.world import EnvState, WorldParams
 
-# Same role as envs.neighbours': rounding of position / cell_side never splits a close pair.
-_CELL_SIDE_MARGIN = 1.001
 # Below this many obstacles the dense path is as cheap as the grid's 3 x 3 x capacity lookups.
 GRID_MIN_OBSTACLES = 64
 
@@ -40,10 +38,6 @@ class ObstacleGrid(NamedTuple):
     overflow: Array  # bool scalar: some cell lists more obstacles than the capacity
 
 
-def cells_per_side(area_size: float, sensing_radius: float) -> int:
-    return max(1, math.floor(area_size / (sensing_radius * _CELL_SIDE_MARGIN)))
-
-
 def _covered_cells(corners: Array, cell_side: Array, n_cells: int) -> tuple[Array, Array]:
     """(low [M, 2], high [M, 2]) cell coordinates of each obstacle's bounding box, clipped."""
     low = jnp.floor(jnp.min(corners, axis=1) / cell_side)
@@ -54,7 +48,7 @@ def _covered_cells(corners: Array, cell_side: Array, n_cells: int) -> tuple[Arra
 
 def cell_counts(corners: Array, area_size: float, sensing_radius: float) -> Array:
     """[cells_per_side^2] obstacles listed per cell, for corners [M, 4, 2]."""
-    n_cells = cells_per_side(area_size, sensing_radius)
+    n_cells = grid_cells_per_side(sensing_radius, area_size)
     cell_side = area_size / n_cells
     low, high = _covered_cells(corners, jnp.asarray(cell_side), n_cells)
     columns = jnp.arange(n_cells)
@@ -68,7 +62,7 @@ def build_obstacle_grid(corners: Array, area_size: float, sensing_radius: float,
     """The grid of obstacles with corners [M, 4, 2], each overlapping at most `span` cells along
     an axis (more are left out). Jit-able (all arguments but `corners` static)."""
     n_obstacles = corners.shape[0]
-    n_cells = cells_per_side(area_size, sensing_radius)
+    n_cells = grid_cells_per_side(sensing_radius, area_size)
     cell_side = jnp.asarray(area_size / n_cells, corners.dtype)
     span = min(span, n_cells)
     low, high = _covered_cells(corners, cell_side, n_cells)
@@ -132,7 +126,7 @@ def _scene_sizes(corners: Array, area_size: float, sensing_radius: float
                  ) -> tuple[Array, Array]:
     """(the fullest cell's count, the most cells a bounding box spans along an axis) over a
     batch of corners [B, M, 4, 2]."""
-    n_cells = cells_per_side(area_size, sensing_radius)
+    n_cells = grid_cells_per_side(sensing_radius, area_size)
     low, high = _covered_cells(corners.reshape(-1, 4, 2), jnp.asarray(area_size / n_cells),
                                n_cells)
     counts = jax.vmap(lambda c: cell_counts(c, area_size, sensing_radius))(corners)
