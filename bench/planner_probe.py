@@ -19,7 +19,6 @@ from mastl_cli.dsl import load_spec
 from mastl_cli.envs import get_env
 from mastl_cli.planning.planner import PlannerConfig
 from mastl_cli.planning.train_planner import PlannerTrainConfig, make_train
-from mastl_cli.stl import compile_spec
 
 
 def main() -> None:
@@ -31,8 +30,7 @@ def main() -> None:
     spec = load_spec(f"specs/{spec_name}.stl")
     planner = PlannerConfig(kind=kind, **planner_overrides)
     config = PlannerTrainConfig(**{**overrides, "steps": int(steps)})
-    trainer = make_train(env, compile_spec(spec), spec.plan.length, spec.plan.interval, planner,
-                         config, controller, controller_weights)
+    trainer = make_train(env, spec, planner, config, controller, controller_weights)
     state = trainer.init()
     started = time.perf_counter()
     for step in range(config.steps):

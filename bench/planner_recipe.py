@@ -40,8 +40,7 @@ def main() -> None:
     length, interval = spec.plan.length, spec.plan.interval
     planner = PlannerConfig(kind=kind, **planner_overrides)
     config = PlannerTrainConfig(**{**overrides, "steps": int(steps)})
-    trainer = make_train(env, compiled, length, interval, planner, config, controller,
-                         controller_weights)
+    trainer = make_train(env, spec, planner, config, controller, controller_weights)
     state = trainer.init()
     started = time.perf_counter()
     for _ in range(config.steps):

@@ -15,12 +15,16 @@ from mastl_cli.errors import MastlError
 from mastl_cli.nn.gnn import GnnConfig
 from mastl_cli.planning.episodes import planning_episode, planning_episodes, planning_params
 from mastl_cli.planning.losses import (
+    LossContext,
     achievability,
     entry_points,
+    length_term,
     parking,
     planner_loss,
     separation,
     trace_robustness,
+    workspace_bounds,
+    workspace_term,
 )
 from mastl_cli.planning.planner import PlannerConfig, init_planner, plan_waypoints
 from mastl_cli.planning.train_planner import PlannerTrainConfig, make_train
@@ -177,17 +181,41 @@ def test_plan_target_adds_the_plans_own_robustness_up_to_its_hinge(spec):
     # half the agents hold plans through the middles of A, then B (robustness up to 0.5)
     waypoints[:, :2] = np.array([[0, 0]] * 3 + [[2, 2]] * 2) + rng.normal(0, 0.15, (3, 2, 5, 2))
     waypoints = jnp.asarray(waypoints, jnp.float32)
-    common = dict(spec=compiled, env=env, params=params, controller=controller,
-                  controller_weights=controller_weights, interval=5, kind="none",
-                  temperature=20.0, operator="logsumexp", lambda_stl=2.0, lambda_ach=0.0,
-                  robustness_target=0.15, trace="reach")
-    without = planner_loss(waypoints, starts, **common)
-    with_plan = planner_loss(waypoints, starts, plan_target=0.2, **common)
+    context = LossContext(compiled, env, params, controller, controller_weights, 5,
+                          workspace_bounds(spec, 4.0))
+    common = PlannerTrainConfig(achievability="none", lambda_stl=2.0, lambda_ach=0.0,
+                                lambda_sep=0.0, robustness_target=0.15,
+                                robustness_trace="reach")
+    without = planner_loss(waypoints, starts, context, common)
+    with_plan = planner_loss(waypoints, starts, context,
+                             dataclasses.replace(common, plan_robustness_target=0.2))
     plan = np.asarray(compiled.robustness(waypoints, 20.0, "logsumexp"))
     assert (plan > 0.2).any() and (plan < 0.2).any()  # both sides of the hinge are exercised
     np.testing.assert_allclose(float(with_plan.total), float(without.total)
                                - 2.0 * np.minimum(plan, 0.2).mean(), rtol=1e-5)
-    np.testing.assert_allclose(float(with_plan.robustness), float(without.robustness))
+    np.testing.assert_allclose(float(with_plan.terms["stl"]), float(without.terms["stl"]))
+    assert "plan_stl" in with_plan.terms and "achievability" not in with_plan.terms
+
+
+def test_workspace_holds_the_area_and_every_region_and_counts_squared_overshoot(spec):
+    # TINY_SPEC's region A is the box of side 1 centred at (0, 0): it reaches -0.5
+    assert workspace_bounds(spec, 4.0) == ((-0.5, -0.5), (4.0, 4.0))
+    context = LossContext(None, None, None, None, None, 5, ((-0.5, -0.5), (4.0, 4.0)))
+    plans = jnp.asarray([[[[0.0, 0.0], [5.0, 1.0], [-1.5, 4.5]]]])  # [B=1, N=1, 3, 2]
+    expected = (0.0 + 1.0**2 + (1.0**2 + 0.5**2)) / 3  # per waypoint, summed over axes
+    np.testing.assert_allclose(float(workspace_term(plans, None, context, None)), expected,
+                               rtol=1e-6)
+
+
+def test_length_is_the_driven_path_from_the_start_through_every_waypoint():
+    rng = np.random.default_rng(4)
+    plans = rng.uniform(0, 4, (2, 3, 5, 2))
+    starts = planning_episodes(get_env("si"), planning_params(get_env("si")), 3, [0, 1])
+    path = np.concatenate([np.asarray(starts.agents)[:, :, None, :2], plans], axis=2)
+    expected = np.mean([sum(np.linalg.norm(path[b, i, t + 1] - path[b, i, t])
+                            for t in range(5)) for b in range(2) for i in range(3)])
+    np.testing.assert_allclose(float(length_term(jnp.asarray(plans, jnp.float32), starts, None,
+                                                 None)), expected, rtol=1e-5)
 
 
 def test_parking_counts_the_last_waypoint_against_every_waypoint_of_the_others():
@@ -229,14 +257,17 @@ def test_loss_gradients_are_finite_and_match_finite_differences(spec, kind):
     weights = init_planner(jax.random.PRNGKey(0), env, config)
     starts = planning_episodes(env, params, 4, [0, 1])
     compiled = compile_spec(spec)
+    context = LossContext(compiled, env, params, controller, controller_weights, 5,
+                          workspace_bounds(spec, 4.0))
+    # every term on, the workspace and length ones included
+    terms = PlannerTrainConfig(achievability=kind, temperature=3.0, operator="softmax",
+                               lambda_sep=0.0, robustness_target=None, lambda_workspace=1.0,
+                               lambda_length=0.1, parking_distance=0.3)
 
     def loss(weights):
         plans = jax.vmap(lambda s: plan_waypoints(weights, s, env, params, config, 4))(starts)
-        return planner_loss(plans, starts, spec=compiled, env=env, params=params,
-                            controller=controller, controller_weights=controller_weights,
-                            interval=5, kind=kind, temperature=3.0, operator="softmax",
-                            lambda_stl=0.5, lambda_ach=10.0, separation_distance=0.4,
-                            lambda_sep=1.0).total
+        return planner_loss(plans, starts, context, dataclasses.replace(
+            terms, separation_distance=0.4, lambda_sep=1.0)).total
 
     grads = jax.jit(jax.grad(loss))(weights)
     leaves = jax.tree.leaves(grads)
@@ -253,10 +284,7 @@ def test_loss_gradients_are_finite_and_match_finite_differences(spec, kind):
         def loss64(weights):
             plans = jax.vmap(lambda s: plan_waypoints(weights, s, env, params, config, 4))(
                 starts64)
-            return planner_loss(plans, starts64, spec=compiled, env=env, params=params,
-                                controller=controller, controller_weights=controller_weights,
-                                interval=5, kind=kind, temperature=3.0, operator="softmax",
-                                lambda_stl=0.5, lambda_ach=10.0).total
+            return planner_loss(plans, starts64, context, terms).total
 
         # jitted as training jits it (this caught a miscompiled softmax gradient: bench/notes/
         # 2026-12-16-xla-softmax-gradient.md)
@@ -276,7 +304,7 @@ def test_a_few_training_steps_lower_the_loss(spec):
     controller, controller_weights = get_controller("nominal", env)
     config = PlannerTrainConfig(n_agents=3, batch_size=4, steps=30, learning_rate=1e-2,
                                 final_learning_rate=1e-2, lambda_sep=1.0)
-    trainer = make_train(env, compile_spec(spec), 4, 5, PlannerConfig(kind="gnn-ode", gnn=TINY),
+    trainer = make_train(env, spec, PlannerConfig(kind="gnn-ode", gnn=TINY),
                          config, controller, controller_weights)
     state = trainer.init()
     losses = []
@@ -295,7 +323,7 @@ def test_extra_agent_counts_add_their_loss_with_as_many_agents_in_all(spec):
     config = PlannerTrainConfig(n_agents=3, also_n_agents=(6,), batch_size=4, steps=10,
                                 separation_distance=1.0, parking_distance=0.5)
     compiled = compile_spec(spec)
-    trainer = make_train(env, compiled, 4, 5, planner, config, controller, controller_weights)
+    trainer = make_train(env, spec, planner, config, controller, controller_weights)
     state = trainer.init()
     metrics = trainer.iterate(state)[1]
     params = trainer.params
@@ -306,23 +334,16 @@ def test_extra_agent_counts_add_their_loss_with_as_many_agents_in_all(spec):
             jax.random.split(key, n_episodes))
         waypoints = jax.vmap(lambda s: plan_waypoints(state.weights, s, env, params, planner,
                                                       4))(starts)
-        return planner_loss(waypoints, starts, spec=compiled, env=env, params=params,
-                            controller=controller, controller_weights=controller_weights,
-                            interval=5, kind=config.achievability,
-                            temperature=config.temperature, operator=config.operator,
-                            lambda_stl=config.lambda_stl, lambda_ach=config.lambda_ach,
-                            separation_distance=config.separation_distance,
-                            lambda_sep=config.lambda_sep,
-                            robustness_target=config.robustness_target,
-                            trace=config.robustness_trace, goal_radius=config.goal_radius,
-                            parking_distance=config.parking_distance,
-                            lambda_park=config.lambda_park)
+        context = LossContext(compiled, env, params, controller, controller_weights, 5,
+                              workspace_bounds(spec, config.area_size))
+        return planner_loss(waypoints, starts, context, config)
 
     _, main_key, crowd_key = jax.random.split(state.key, 3)
     main, crowd = reference(main_key, 3, 4), reference(crowd_key, 6, 2)  # 12 agents each
     np.testing.assert_allclose(float(metrics["loss"]), (float(main.total)
                                                         + float(crowd.total)) / 2, rtol=1e-5)
-    np.testing.assert_allclose(float(metrics["separation"]), float(main.separation), rtol=1e-5)
+    np.testing.assert_allclose(float(metrics["separation"]), float(main.terms["separation"]),
+                               rtol=1e-5)
     assert abs(float(crowd.total) - float(main.total)) > 1e-3  # the two batches differ
     with pytest.raises(MastlError, match="agent count"):
         PlannerTrainConfig(also_n_agents=(0,))
@@ -340,8 +361,8 @@ def test_separation_ramp_starts_at_zero_weight_and_reaches_the_full_weight(spec)
 
     def losses(config, iterations):
         if config not in trainers:
-            trainers[config] = make_train(env, compile_spec(spec), 4, 5, planner, config,
-                                          controller, controller_weights)
+            trainers[config] = make_train(env, spec, planner, config, controller,
+                                          controller_weights)
         trainer = trainers[config]
         state = trainer.init()
         state = state._replace(iteration=jnp.asarray(iterations, jnp.int32))

@@ -1,8 +1,12 @@
-"""The planner's losses: smooth STL robustness of the plan and achievability under GCBF+.
+"""The planner's loss: a weighted sum of small terms, one function each (TERMS).
 
-L = -lambda_stl * robustness~(spec, plan) + lambda_ach * D(rollout, plan), averaged over agents
-and episodes. Two forms of D, both rolled out through the (frozen) safe controller and the
-dynamics, with gradients through both:
+L = sum over terms of weight(progress) * term(plans, starts), each term averaged over agents and
+episodes: -robustness~(spec, plan) (hinged), achievability D(rollout, plan) under the frozen
+GCBF+, separation and parking (agents' waypoints apart), workspace (waypoints inside the
+area and the spec's regions) and length (the path each agent drives). A term's weight and
+optional ramp are fields of the training config (PlannerTrainConfig), so a new term is one
+function and one key. Two forms of D, both rolled out through the (frozen) safe controller and
+the dynamics, with gradients through both:
   paper  the paper's definition: the agents follow the whole plan synchronously, heading for
          g_t during steps [k t, k (t + 1)), and D = sum_t ||p(k (t + 1)) - g_t||_2. (The paper
          writes p(k t); we compare g_t with the position at the end of its own segment, the
@@ -13,12 +17,13 @@ dynamics, with gradients through both:
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 from jax import Array
 
+from mastl_cli.dsl import spec as s
 from mastl_cli.envs import Env, EnvState, WorldParams
 from mastl_cli.stl import CompiledSpec
 
@@ -127,47 +132,150 @@ def parking(waypoints: Array, distance: float) -> Array:
     return _closeness(offsets, distance) / (n_agents * n_times)
 
 
+def workspace_bounds(spec: s.Spec, area_size: float) -> tuple[tuple[float, float],
+                                                               tuple[float, float]]:
+    """((x_low, y_low), (x_high, y_high)): the area [0, L]^2 grown to hold every region of the
+    spec, where its waypoints belong (a region beyond the area may still be visited)."""
+    low, high = [0.0, 0.0], [area_size, area_size]
+    for region in spec.regions:
+        if isinstance(region, s.Box):
+            reach = (region.size[0] / 2, region.size[1] / 2)
+        else:
+            reach = (region.radius, region.radius)
+        for axis in range(2):
+            low[axis] = min(low[axis], region.center[axis] - reach[axis])
+            high[axis] = max(high[axis], region.center[axis] + reach[axis])
+    return (low[0], low[1]), (high[0], high[1])
+
+
+class LossContext(NamedTuple):
+    """What the terms read besides the plans and the training config."""
+    spec: CompiledSpec
+    env: Env
+    params: WorldParams
+    controller: Callable | None  # None where no term rolls out (test-time refinement)
+    controller_weights: Any
+    interval: int
+    workspace: tuple[tuple[float, float], tuple[float, float]]  # workspace_bounds
+
+
+# Each term: (plans [B, N, T+1, 2], starts [B, ...], context, config) -> a scalar to minimise.
+
+def stl_term(waypoints: Array, starts: EnvState, context: LossContext, config) -> Array:
+    """Minus the mean smooth robustness of what the trace scores (trace_robustness), counted
+    up to config.robustness_target (a hinge: a plan robust enough leaves the other terms to
+    act, and every agent's plan, not the average, is pushed to the target). Reach positions
+    lie within the goal radius of their waypoints, so a target above the goal radius is what
+    makes the followed trajectory satisfy the spec."""
+    robustness = trace_robustness(context.spec, waypoints, starts.agents[..., :2],
+                                  config.robustness_trace, config.goal_radius,
+                                  config.temperature, config.operator)
+    if config.robustness_target is not None:
+        robustness = jnp.minimum(robustness, config.robustness_target)
+    return -jnp.mean(robustness)
+
+
+def plan_stl_term(waypoints: Array, starts: EnvState, context: LossContext, config) -> Array:
+    """With config.plan_robustness_target, minus the plan's own smooth robustness up to that
+    second hinge: a plan robust by more than the goal radius satisfies the spec wherever
+    within the radius its waypoints are reached, from any side, as when the safe controller
+    makes an agent swerve. 0 when off."""
+    if config.plan_robustness_target is None:
+        return jnp.zeros((), waypoints.dtype)
+    return -jnp.mean(jnp.minimum(stl_robustness(context.spec, waypoints, config.temperature,
+                                                config.operator),
+                                 config.plan_robustness_target))
+
+
+def achievability_term(waypoints: Array, starts: EnvState, context: LossContext,
+                       config) -> Array:
+    """Mean D (achievability) through the frozen controller."""
+    frozen = jax.lax.stop_gradient(context.controller_weights)
+    gaps = jax.vmap(lambda start, plan: achievability(
+        config.achievability, context.env, context.params, context.controller, frozen, start,
+        plan, context.interval))(starts, waypoints)
+    return jnp.mean(gaps)
+
+
+def separation_term(waypoints: Array, starts: EnvState, context: LossContext,
+                    config) -> Array:
+    if not config.separation_distance > 0:
+        return jnp.zeros((), waypoints.dtype)
+    return jnp.mean(jax.vmap(lambda plan: separation(plan, config.separation_distance))(
+        waypoints))
+
+
+def parking_term(waypoints: Array, starts: EnvState, context: LossContext, config) -> Array:
+    if not config.parking_distance > 0:
+        return jnp.zeros((), waypoints.dtype)
+    return jnp.mean(jax.vmap(lambda plan: parking(plan, config.parking_distance))(waypoints))
+
+
+def workspace_term(waypoints: Array, starts: EnvState, context: LossContext,
+                   config) -> Array:
+    """Mean over waypoints of the squared distance outside the workspace (workspace_bounds):
+    with nothing else pinning them, waypoints after the spec's last deadline drift off and the
+    robots drive there before they finish."""
+    low, high = (jnp.asarray(corner, waypoints.dtype) for corner in context.workspace)
+    beyond = jax.nn.relu(low - waypoints) + jax.nn.relu(waypoints - high)
+    return jnp.mean(jnp.sum(beyond**2, axis=-1))
+
+
+def length_term(waypoints: Array, starts: EnvState, context: LossContext, config) -> Array:
+    """Mean over agents of the path an agent drives: from its start through every waypoint
+    (m). Nothing else stops a plan from wandering between the places the spec asks for."""
+    path = jnp.concatenate([starts.agents[..., None, :2], waypoints], axis=-2)
+    steps = jnp.diff(path, axis=-2)
+    # sqrt(x + eps): the norm's gradient is undefined at 0
+    return jnp.mean(jnp.sum(jnp.sqrt(jnp.sum(steps**2, axis=-1) + 1e-8), axis=-1))
+
+
+class Term(NamedTuple):
+    function: Callable[[Array, EnvState, LossContext, Any], Array]
+    weight: str  # the training config's field holding the term's weight
+    ramp: str | None = None  # its (start, end) field: the weight ramps from 0 in between
+
+
+TERMS = {
+    "stl": Term(stl_term, "lambda_stl"),
+    "plan_stl": Term(plan_stl_term, "lambda_stl"),
+    "achievability": Term(achievability_term, "lambda_ach"),
+    "separation": Term(separation_term, "lambda_sep", "separation_ramp"),
+    "parking": Term(parking_term, "lambda_park", "separation_ramp"),
+    "workspace": Term(workspace_term, "lambda_workspace"),
+    "length": Term(length_term, "lambda_length", "length_ramp"),
+}
+# terms that roll out through the controller (test-time refinement leaves them out)
+ROLLOUT_TERMS = ("achievability",)
+
+
+def ramp_scale(ramp: tuple[float, float] | None, progress: Array) -> Array:
+    """0 to 1 as `progress` (the share of the steps done) goes from ramp's start to its end;
+    1 throughout without a ramp or with (0, 0)."""
+    if ramp is None:
+        return jnp.ones_like(progress)
+    start, end = ramp
+    scale = jnp.clip((progress - start) / max(end - start, 1e-9), 0.0, 1.0)
+    return jnp.where(progress >= end, 1.0, scale)
+
+
 class PlanLoss(NamedTuple):
     total: Array
-    robustness: Array  # mean smooth robustness
-    achievability: Array  # mean D
-    separation: Array  # mean crowding
-    parking: Array  # mean blocking by finished agents
+    terms: dict  # name -> the term's (unweighted) value
 
 
-def planner_loss(waypoints: Array, starts: EnvState, *, spec: CompiledSpec, env: Env,
-                 params: WorldParams, controller: Callable, controller_weights,
-                 interval: int, kind: str, temperature: float, operator: str,
-                 lambda_stl: float, lambda_ach: float, separation_distance: float = 0.0,
-                 lambda_sep: float = 0.0, robustness_target: float | None = None,
-                 trace: str = "plan", goal_radius: float = 0.3, parking_distance: float = 0.0,
-                 lambda_park: float = 0.0, plan_target: float | None = None) -> PlanLoss:
-    """Loss of a batch of plans [B, N, T+1, 2] from their episodes' start states [B, ...].
-
-    With `robustness_target`, robustness counts only up to it (the STL term is a hinge): a plan
-    robust enough leaves the other terms to act, and every agent's plan, not the average, is
-    pushed to the target. Reach positions lie within the goal radius of their waypoints, so a
-    target above the goal radius is what makes the followed trajectory satisfy the spec.
-    `trace` picks what the STL term scores (trace_robustness). With `plan_target`, the plan's
-    own robustness counts too, up to that second hinge: a plan robust by more than the goal
-    radius satisfies the spec wherever within the radius its waypoints are reached, from any
-    side, as when the safe controller makes an agent swerve."""
-    robustness = trace_robustness(spec, waypoints, starts.agents[..., :2], trace, goal_radius,
-                                  temperature, operator)
-    if robustness_target is not None:
-        robustness = jnp.minimum(robustness, robustness_target)
-    plan_term = jnp.zeros((), waypoints.dtype)
-    if plan_target is not None:
-        plan_term = jnp.mean(jnp.minimum(
-            stl_robustness(spec, waypoints, temperature, operator), plan_target))
-    frozen = jax.lax.stop_gradient(controller_weights)
-    gaps = jax.vmap(lambda start, plan: achievability(
-        kind, env, params, controller, frozen, start, plan, interval))(starts, waypoints)
-    # the lambdas may be traced (a schedule), so a term is skipped on its distance alone
-    crowding = jnp.mean(jax.vmap(lambda plan: separation(plan, separation_distance))(
-        waypoints)) if separation_distance > 0 else jnp.zeros((), waypoints.dtype)
-    blocking = jnp.mean(jax.vmap(lambda plan: parking(plan, parking_distance))(
-        waypoints)) if parking_distance > 0 else jnp.zeros((), waypoints.dtype)
-    rho, d = jnp.mean(robustness), jnp.mean(gaps)
-    return PlanLoss(-lambda_stl * (rho + plan_term) + lambda_ach * d + lambda_sep * crowding
-                    + lambda_park * blocking, rho, d, crowding, blocking)
+def planner_loss(waypoints: Array, starts: EnvState, context: LossContext, config,
+                 progress: Array | float = 1.0, leave_out: tuple[str, ...] = ()) -> PlanLoss:
+    """Loss of a batch of plans [B, N, T+1, 2] from their episodes' start states [B, ...]:
+    the sum of TERMS (but `leave_out`) with weights from `config`, ramped by `progress`. A term
+    whose weight is 0 is not computed."""
+    progress = jnp.asarray(progress, waypoints.dtype)
+    total, values = jnp.zeros((), waypoints.dtype), {}
+    for name, term in TERMS.items():
+        weight = getattr(config, term.weight)
+        if name in leave_out or weight == 0:
+            continue
+        values[name] = term.function(waypoints, starts, context, config)
+        ramp = getattr(config, term.ramp) if term.ramp else None
+        total = total + weight * ramp_scale(ramp, progress) * values[name]
+    return PlanLoss(total, values)

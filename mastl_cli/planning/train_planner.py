@@ -28,10 +28,17 @@ from mastl_cli.io.checkpoint import (
 )
 from mastl_cli.io.training_loop import run_resumable
 from mastl_cli.planning.checkpoints import KIND, network_metadata, spec_metadata
-from mastl_cli.planning.losses import ACHIEVABILITY, ROBUSTNESS_TRACES, planner_loss
+from mastl_cli.planning.losses import (
+    ACHIEVABILITY,
+    ROBUSTNESS_TRACES,
+    TERMS,
+    LossContext,
+    planner_loss,
+    workspace_bounds,
+)
 from mastl_cli.planning.planner import PlannerConfig, init_planner, plan_waypoints
 from mastl_cli.sim import FollowConfig
-from mastl_cli.stl import SMOOTH_OPERATORS, CompiledSpec, compile_spec
+from mastl_cli.stl import SMOOTH_OPERATORS, compile_spec
 
 
 @dataclass(frozen=True)
@@ -60,6 +67,12 @@ class PlannerTrainConfig:
     # of the others (0: off)
     parking_distance: float = 0.0
     lambda_park: float = 10.0
+    # waypoints outside the area grown to hold the spec's regions (losses.workspace_term)
+    lambda_workspace: float = 0.0
+    # the path each agent drives, start through its waypoints (losses.length_term), ramped in
+    # between these fractions of the steps like the separation
+    lambda_length: float = 0.0
+    length_ramp: tuple[float, float] = (0.0, 0.0)
     robustness_target: float | None = 0.45  # robustness counts up to this (a hinge)
     # the plan's own robustness also counts, up to this second hinge (None: off); see
     # losses.planner_loss
@@ -83,16 +96,23 @@ class PlannerTrainConfig:
             raise MastlError(f"unknown smooth operator '{self.operator}'; choose one of "
                              f"{', '.join(SMOOTH_OPERATORS)}")
         object.__setattr__(self, "separation_ramp", tuple(self.separation_ramp))  # from JSON
+        object.__setattr__(self, "length_ramp", tuple(self.length_ramp))
         object.__setattr__(self, "also_n_agents", tuple(self.also_n_agents))
         if any(n < 1 for n in (self.n_agents, *self.also_n_agents)):
             raise MastlError("every agent count to train on must be >= 1")
         if self.plan_robustness_target is not None and not self.plan_robustness_target > 0:
             raise MastlError(f"the plan robustness target must be positive, got "
                              f"{self.plan_robustness_target}")
-        start, end = self.separation_ramp
-        if not 0 <= start <= end <= 1:
-            raise MastlError(f"the separation ramp must satisfy 0 <= start <= end <= 1, got "
-                             f"{start} and {end}")
+        for name in ("separation_ramp", "length_ramp"):
+            start, end = getattr(self, name)
+            if not 0 <= start <= end <= 1:
+                raise MastlError(f"{name} must satisfy 0 <= start <= end <= 1, got {start} "
+                                 f"and {end}")
+        weights = {term.weight for term in TERMS.values()}
+        negative = sorted(name for name in weights if getattr(self, name) < 0)
+        if negative:
+            raise MastlError(f"loss weights must be >= 0; {negative[0]} is "
+                             f"{getattr(self, negative[0])}")
 
 
 class PlannerTrainState(NamedTuple):
@@ -113,10 +133,13 @@ def training_params(env: Env, config: PlannerTrainConfig) -> WorldParams:
                                area_size=config.area_size)
 
 
-def make_train(env: Env, spec: CompiledSpec, length: int, interval: int,
-               planner: PlannerConfig, config: PlannerTrainConfig, controller: Callable,
-               controller_weights) -> PlannerTrainer:
+def make_train(env: Env, spec: Spec, planner: PlannerConfig, config: PlannerTrainConfig,
+               controller: Callable, controller_weights) -> PlannerTrainer:
     params = training_params(env, config)
+    length = spec.plan.length
+    compiled = compile_spec(spec)
+    context = LossContext(compiled, env, params, controller, controller_weights,
+                          spec.plan.interval, workspace_bounds(spec, config.area_size))
     schedule = optax.cosine_decay_schedule(config.learning_rate, config.steps,
                                            config.final_learning_rate / config.learning_rate)
     optimizer = optax.chain(optax.clip_by_global_norm(config.grad_clip),
@@ -133,32 +156,14 @@ def make_train(env: Env, spec: CompiledSpec, length: int, interval: int,
         return PlannerTrainState(weights, optimizer.init(weights), key,
                                  jnp.zeros((), jnp.int32))
 
-    def crowding_scale(iteration: Array) -> Array:
-        """0 to 1 along the ramp: the share of lambda_sep and lambda_park in force."""
-        start, end = config.separation_ramp
-        progress = iteration / config.steps
-        ramp = jnp.clip((progress - start) / max(end - start, 1e-9), 0.0, 1.0)
-        return jnp.where(progress >= end, 1.0, ramp)
-
-    def loss_fn(weights, starts, scale):
+    def loss_fn(weights, starts, progress):
         waypoints = plan(weights, starts)
-        loss = planner_loss(waypoints, starts, spec=spec, env=env, params=params,
-                            controller=controller, controller_weights=controller_weights,
-                            interval=interval, kind=config.achievability,
-                            temperature=config.temperature, operator=config.operator,
-                            lambda_stl=config.lambda_stl, lambda_ach=config.lambda_ach,
-                            separation_distance=config.separation_distance,
-                            lambda_sep=config.lambda_sep * scale,
-                            robustness_target=config.robustness_target,
-                            trace=config.robustness_trace, goal_radius=config.goal_radius,
-                            parking_distance=config.parking_distance,
-                            lambda_park=config.lambda_park * scale,
-                            plan_target=config.plan_robustness_target)
+        loss = planner_loss(waypoints, starts, context, config, progress)
         return loss.total, (loss, waypoints)
 
-    def combined_loss(weights, batches, scale):
+    def combined_loss(weights, batches, progress):
         """Mean of the losses over the agent counts; aux: the main (first) count's."""
-        losses = [loss_fn(weights, starts, scale) for starts in batches]
+        losses = [loss_fn(weights, starts, progress) for starts in batches]
         return sum(total for total, _ in losses) / len(losses), losses[0][1]
 
     def iterate(state: PlannerTrainState) -> tuple[PlannerTrainState, dict]:
@@ -166,13 +171,14 @@ def make_train(env: Env, spec: CompiledSpec, length: int, interval: int,
         batches = [jax.vmap(lambda k, n=n: env.reset(k, params, n))(jax.random.split(ek, b))
                    for n, b, ek in zip(agent_counts, batch_sizes, episode_keys)]
         (total, (loss, waypoints)), grads = jax.value_and_grad(combined_loss, has_aux=True)(
-            state.weights, batches, crowding_scale(state.iteration))
+            state.weights, batches, state.iteration / config.steps)
         updates, opt_state = optimizer.update(grads, state.opt_state, state.weights)
-        exact = spec.robustness(waypoints)
-        metrics = {"loss": total, "robustness_smooth": loss.robustness,
-                   "robustness_exact": jnp.mean(exact),
-                   "satisfied": jnp.mean(exact >= 0), "achievability": loss.achievability,
-                   "separation": loss.separation, "parking": loss.parking}
+        exact = compiled.robustness(waypoints)
+        zero = jnp.zeros((), total.dtype)
+        metrics = {"loss": total, "robustness_smooth": -loss.terms.get("stl", zero),
+                   "robustness_exact": jnp.mean(exact), "satisfied": jnp.mean(exact >= 0),
+                   **{name: loss.terms.get(name, zero) for name in
+                      ("achievability", "separation", "parking", "workspace", "length")}}
         return PlannerTrainState(optax.apply_updates(state.weights, updates), opt_state, key,
                                  state.iteration + 1), metrics
 
@@ -187,8 +193,7 @@ def run_planner_training(env: Env, spec: Spec, planner: PlannerConfig,
                          should_stop: Callable[[], bool] = lambda: False) -> PlannerTrainState:
     """Train to config.steps with periodic atomic checkpoints (and one on should_stop()); with
     `resume`, continue bit-for-bit from out_dir, which must hold the same spec and configs."""
-    trainer = make_train(env, compile_spec(spec), spec.plan.length, spec.plan.interval,
-                         planner, config, controller, controller_weights)
+    trainer = make_train(env, spec, planner, config, controller, controller_weights)
     state = trainer.init()
     seconds = 0.0
     if resume:
