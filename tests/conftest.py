@@ -310,17 +310,20 @@ def tiny_models(tmp_path_factory) -> TinyModels:
     assert result.exit_code == 0, result.output
     assert "finished at iteration 2/2" in result.stdout
     models.planner("gnn-ode").parent.mkdir(parents=True)
-    result = invoke("train", spec, "--env", "si", "--steps", "3", "--width", "8", "--n", "3",
-                    "--separation-ramp", "0.5", "0.8", "--robustness-trace", "reach",
-                    "--stl-weight", "2", "--reach-radius", "0.4", "--also-n", "6",
-                    "--plan-robustness-target", "0.35",
+    planner_recipe = root / "planner.yaml"
+    planner_recipe.write_text("network: {gnn: {width: 8}}\n"
+                              "training: {robustness_trace: reach, lambda_stl: 2, steps: 50}\n")
+    result = invoke("train", spec, "--env", "si", "--recipe", planner_recipe, "--steps", "3",
+                    "--n", "3", "--separation-ramp", "0.5", "0.8", "--set", "goal_radius=0.4",
+                    "--set", "training.also_n_agents=[6]", "--set",
+                    "plan_robustness_target=0.35", "--set", "lambda_length=0.05",
                     "--controller-checkpoint", models.controller,
                     "--out", models.planner("gnn-ode"))
     assert result.exit_code == 0, result.output
     assert "finished at step 3/3" in result.stdout
     result = invoke("train", spec, "--env", "si", "--planner", "ode", "--steps", "2",
-                    "--width", "8", "--n", "2", "--controller-checkpoint", models.controller,
-                    "--out", models.planner("ode"))
+                    "--set", "network.gnn.width=8", "--n", "2", "--controller-checkpoint",
+                    models.controller, "--out", models.planner("ode"))
     assert result.exit_code == 0, result.output
     return models
 

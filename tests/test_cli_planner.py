@@ -1,12 +1,14 @@
 """mastl train and mastl plan through CliRunner, on a tiny spec, controller and planner."""
 
+import dataclasses
 import json
+import shlex
 
 import jax
 import numpy as np
 import pytest
+import yaml
 
-from mastl_cli.cli.app import app
 from mastl_cli.control import get_controller
 from mastl_cli.dsl import parse_spec
 from mastl_cli.envs import get_env
@@ -35,10 +37,17 @@ def test_train_writes_a_checkpoint_bound_to_the_spec(trained):
     assert metadata["command"].startswith("mastl train")
     assert metadata["training"]["separation_ramp"] == [0.5, 0.8]
     assert "--separation-ramp 0.5 0.8" in metadata["command"]
+    words = shlex.split(metadata["command"])
+    assert words[words.index("--set"):][:4] == ["--set", "goal_radius=0.4", "--set",
+                                                "training.also_n_agents=[6]"]
     training = metadata["training"]
+    # the recipe's settings, then the options and --set over them
     assert training["robustness_trace"] == "reach" and training["lambda_stl"] == 2.0
     assert training["goal_radius"] == 0.4 and training["also_n_agents"] == [6]
-    assert training["plan_robustness_target"] == 0.35
+    assert training["plan_robustness_target"] == 0.35 and training["lambda_length"] == 0.05
+    assert training["steps"] == 3 and metadata["network"]["gnn"]["width"] == 8
+    # what the recipe leaves out keeps PlannerTrainConfig's defaults, not the default recipe's
+    assert training["lambda_workspace"] == PlannerTrainConfig().lambda_workspace
 
 
 def test_plan_json_is_deterministic_and_fits_any_n(trained, tmp_path):
@@ -142,26 +151,58 @@ def test_milp_plans_carry_each_agents_status(tmp_path):
     assert result.exit_code == 2 and "cannot encode ball regions" in result.stderr
 
 
-def test_train_option_defaults_are_the_configs_defaults():
-    # the CLI spells its defaults out (it imports the planning layer only when it runs), so
-    # this keeps them from drifting away from PlannerTrainConfig's and PlannerConfig's
-    import typer.main
+def test_the_default_recipe_and_any_planner_metadata_are_valid_recipes(trained):
+    from mastl_cli.envs import get_env
+    from mastl_cli.planning.train_planner import DEFAULT_RECIPE, recipe_configs
 
-    options = {p.name: p.default for p in typer.main.get_command(app).commands["train"].params}
-    training, network = PlannerTrainConfig(), PlannerConfig()
-    assert not options["also_n"] and not training.also_n_agents
-    fields = {"n_agents": "n_agents", "obstacles": "n_obstacles",
-              "achievability": "achievability", "stl_weight": "lambda_stl",
-              "separation": "lambda_sep", "separation_distance": "separation_distance",
-              "separation_ramp": "separation_ramp", "parking_distance": "parking_distance",
-              "parking_weight": "lambda_park", "robustness_target": "robustness_target",
-              "robustness_trace": "robustness_trace", "reach_radius": "goal_radius",
-              "plan_robustness_target": "plan_robustness_target",
-              "temperature": "temperature", "operator": "operator", "seed": "seed"}
-    for option, field in fields.items():
-        assert tuple(np.atleast_1d(options[option])) == tuple(
-            np.atleast_1d(getattr(training, field))), option
-    assert options["width"] == network.gnn.width
-    assert options["step_scale"] == network.step_scale
-    assert options["graph_radius"] == network.graph_radius
-    assert options["planner"] == network.kind
+    env = get_env("si")
+    network, training = recipe_configs(env, None, {}, [])
+    recipe = yaml.safe_load(DEFAULT_RECIPE.read_text())
+    for name, value in recipe["training"].items():
+        assert tuple(np.atleast_1d(getattr(training, name))) == tuple(np.atleast_1d(value))
+    assert network.step_scale == recipe["network"]["step_scale"]
+    # a checkpoint's metadata.json trains the same settings again
+    _, _, planner = trained
+    metadata = json.loads((planner / "metadata.json").read_text())
+    network, training = recipe_configs(env, planner / "metadata.json", {}, [])
+    assert dataclasses.asdict(training) == {**metadata["training"], "also_n_agents": (6,),
+                                            "separation_ramp": (0.5, 0.8),
+                                            "length_ramp": (0.0, 0.0)}
+    assert network.gnn.width == 8
+
+
+@pytest.mark.parametrize("setting, message", [
+    (["--set", "bogus=1"], "--set bogus: there is no setting 'bogus'"),
+    (["--set", "lambda_length"], "must be KEY=VALUE"),
+    (["--set", "network.gnn.depth=2"], "network.gnn has no setting 'depth'"),
+    (["--set", "lambda_length=fast"], "training.lambda_length must be a float"),
+    (["--set", "lambda_length=-1"], "loss weights must be >= 0; lambda_length"),
+])
+def test_bad_settings_are_one_sentence_and_write_nothing(trained, tmp_path, setting, message):
+    spec, controller, _ = trained
+    out = tmp_path / "planner"
+    result = invoke("train", spec, "--env", "si", *setting, "--controller-checkpoint",
+                    controller, "--out", out)
+    assert result.exit_code == 2, result.output
+    assert message in result.stderr and "Traceback" not in result.output
+    assert not out.exists()
+    recipe = tmp_path / "bad.yaml"
+    recipe.write_text("training: {lambda_lenght: 0.1}\n")
+    result = invoke("train", spec, "--env", "si", "--recipe", recipe, "--out", out)
+    assert result.exit_code == 2 and "training has no setting 'lambda_lenght'" in result.stderr
+
+
+def test_plan_refine_is_recorded_timed_and_never_lowers_robustness(trained):
+    spec, _, planner = trained
+    common = ("plan", spec, "--env", "si", "--n", "4", "--seed", "2", "--checkpoint", planner,
+              "--repeats", "1")
+    plain = json.loads(invoke(*common).stdout)
+    refined = invoke(*common, "--refine", "20")
+    assert refined.exit_code == 0, refined.output
+    refined = json.loads(refined.stdout)
+    assert plain["refine"] == 0 and refined["refine"] == 20
+    assert all(r >= p for r, p in zip(refined["plan_robustness"], plain["plan_robustness"]))
+    assert refined["waypoints"] != plain["waypoints"]
+    result = invoke("plan", spec, "--env", "si", "--n", "2", "--planner", "milp", "--refine",
+                    "5")
+    assert result.exit_code == 2 and "--refine are for the learned planners" in result.stderr

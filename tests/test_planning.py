@@ -385,3 +385,32 @@ def test_separation_ramp_starts_at_zero_weight_and_reaches_the_full_weight(spec)
         PlannerTrainConfig(robustness_trace="waypoints")
     with pytest.raises(MastlError, match="plan robustness target"):
         PlannerTrainConfig(plan_robustness_target=-0.1)
+
+
+def test_refinement_raises_robustness_keeps_the_better_plan_and_vmaps(spec):
+    from mastl_cli.planning.refine import refine_waypoints
+
+    env = get_env("si")
+    params = planning_params(env)
+    compiled = compile_spec(spec)
+    context = LossContext(compiled, env, params, None, None, 5, workspace_bounds(spec, 4.0))
+    config = PlannerTrainConfig(lambda_sep=1.0, separation_distance=0.3, lambda_workspace=10.0,
+                                lambda_length=0.01)
+    starts = planning_episodes(env, params, 4, [0, 1])
+    rng = np.random.default_rng(3)
+    plans = jnp.asarray(rng.uniform(0.5, 3.5, (2, 4, 5, 2)), jnp.float32)
+    # agent 0 of episode 0 already satisfies the spec well: A, A, B, B, B at the centres
+    plans = plans.at[0, 0].set(jnp.asarray([[0, 0], [0, 0], [2, 2], [2, 2], [2, 2]],
+                                           jnp.float32))
+    refine = jax.jit(jax.vmap(lambda p, s: refine_waypoints(p, s, context, config, 60)))
+    refined = refine(plans, starts)
+    before, after = compiled.robustness(plans), compiled.robustness(refined)
+    assert bool(jnp.all(after >= before))  # never worse, agent by agent
+    assert float(jnp.mean(after > 0)) > float(jnp.mean(before > 0))
+    assert float(jnp.mean(after > 0)) == 1.0
+    # where refining did not raise the exact robustness, the plan is the one given
+    np.testing.assert_array_equal(refined[0, 0], plans[0, 0])
+    one = refine_waypoints(plans[1], jax.tree.map(lambda a: a[1], starts), context, config, 60)
+    np.testing.assert_allclose(one, refined[1], atol=1e-5)
+    second = plans[1]
+    assert refine_waypoints(second, starts, context, config, 0) is second

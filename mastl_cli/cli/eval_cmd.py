@@ -59,6 +59,12 @@ def eval_command(
         help="Learned planners from DIR/SPEC/ENV/PLANNER (default: the shipped "
              "checkpoints/planner)."),
     plots: bool = typer.Option(True, "--plots/--no-plots", help="Draw the bar charts."),
+    refine: int = typer.Option(
+        0, "--refine", metavar="STEPS",
+        help="Refine each learned plan by STEPS Adam steps on all agents' waypoints jointly "
+             "(the planner's training loss without the controller rollout; each agent keeps "
+             "the network's waypoints unless refining raised their exact robustness); "
+             "planning_time_s includes it. 0: off."),
 ):
     """Run every combination of spec, N and planner over the same seeds with the GCBF+
     controller (or --controller), write DIR/episodes.csv (a row per episode and planner) and
@@ -72,9 +78,9 @@ def eval_command(
     (the share of waypoints beyond the area grown by 0.5 m). Ctrl-C keeps the finished cells;
     --resume skips the rows already written.
     """
-    if seeds < 1 or obstacles < 0 or not time_limit > 0 or threads < 1:
-        raise MastlError("--seeds and --threads must be >= 1, --obstacles >= 0 and "
-                         "--time-limit > 0")
+    if seeds < 1 or obstacles < 0 or not time_limit > 0 or threads < 1 or refine < 0:
+        raise MastlError("--seeds and --threads must be >= 1, --obstacles and --refine >= 0 "
+                         "and --time-limit > 0")
     from mastl_cli.cli.interrupts import stop_on_signals
     from mastl_cli.cli.progress import progress_bar
     from mastl_cli.control import resolve_controller
@@ -92,7 +98,13 @@ def eval_command(
         write_summary,
     )
     from mastl_cli.planning.episodes import planning_params
-    from mastl_cli.planning.evaluate import ALL_PLANNERS, evaluate_cell, milp_solves, spec_name
+    from mastl_cli.planning.evaluate import (
+        ALL_PLANNERS,
+        LEARNED_PLANNERS,
+        evaluate_cell,
+        milp_solves,
+        spec_name,
+    )
     from mastl_cli.sim import FollowConfig
 
     follow = FollowConfig(finished_agents=finished_agents)
@@ -120,11 +132,15 @@ def eval_command(
                          "another --out")
     out.mkdir(parents=True, exist_ok=True)
     rows = read_episodes(episodes_path) if resume and episodes_path.exists() else []
-    settings = run_settings(obstacles, controller_kind, finished_agents)
-    earlier = sorted({row.settings for row in rows} - {settings})
-    if earlier:
-        raise MastlError(f"{episodes_path} holds episodes run with {earlier[0]}, not "
-                         f"{settings}; resume with those options or choose another --out")
+    def settings(planner: str) -> str:
+        return run_settings(obstacles, controller_kind, finished_agents,
+                            refine if planner in LEARNED_PLANNERS else 0)
+
+    for row in rows:
+        if row.settings != settings(row.planner):
+            raise MastlError(f"{episodes_path} holds episodes run with {row.settings}, not "
+                             f"{settings(row.planner)}; resume with those options or choose "
+                             "another --out")
     done = done_keys(rows)
     jobs = select_shard([(i, n, planner, seed) for i in range(len(specs)) for n in n_values
                          for planner in planners for seed in range(seeds)], part, parts)
@@ -153,11 +169,13 @@ def eval_command(
                           else planner_root / names[i] / env.name / planner)
             scores = evaluate_cell(specs[i], env, params, planner, n, cell_seeds, controller,
                                    weights, checkpoint=checkpoint, milp_config=milp_config,
-                                   follow=follow)
+                                   follow=follow, refine=refine)
+            refined = refine if planner in LEARNED_PLANNERS else 0
             rows += [EpisodeRow(names[i], env.name, n, s.seed, planner, s.planning_time_s,
                                 s.finish_rate, s.safety_rate, s.success_rate, s.ttr,
                                 obstacles, controller_kind, finished_agents,
-                                s.plan_satisfied_rate, s.plan_length_m, s.outside_rate)
+                                s.plan_satisfied_rate, s.plan_length_m, s.outside_rate,
+                                refined)
                      for s in scores]
             write_episodes(episodes_path, rows)
             finished += len(cell_seeds)
@@ -202,6 +220,12 @@ def eval_merge_command(
     parts: List[Path] = typer.Argument(..., metavar="DIR...",
                                        help="Folders of mastl eval runs (e.g. its shards)."),
     plots: bool = typer.Option(True, "--plots/--no-plots", help="Draw the bar charts."),
+    refine: int = typer.Option(
+        0, "--refine", metavar="STEPS",
+        help="Refine each learned plan by STEPS Adam steps on all agents' waypoints jointly "
+             "(the planner's training loss without the controller rollout; each agent keeps "
+             "the network's waypoints unless refining raised their exact robustness); "
+             "planning_time_s includes it. 0: off."),
 ):
     """Join the episodes.csv of several mastl eval runs (e.g. --shard parts) into
     OUT/episodes.csv and OUT/summary.csv; the result equals a single run's files."""

@@ -40,6 +40,12 @@ def plan_command(
         0.3, "--region-scale", metavar="F",
         help="MILP: plan with every region's size times F (the paper's code: 0.3), so "
              "waypoints lie well inside the regions."),
+    refine: int = typer.Option(
+        0, "--refine", metavar="STEPS",
+        help="Learned planners: refine the network's plan by STEPS Adam steps on all agents' "
+             "waypoints jointly, on the planner's training loss without the controller "
+             "rollout; an agent keeps the network's waypoints unless refining raised their "
+             "exact robustness. planning_time_s includes it. 0: off."),
 ):
     """Plan waypoints for N agents from the episode's random starts and print the plan JSON
     (or write it with -o).
@@ -51,20 +57,21 @@ def plan_command(
     plan_robustness is each agent's exact robustness on the spec's own regions and
     plan_length_m its waypoint path length; stderr shows plan_satisfied_rate (the share with
     robustness > 0) and outside_rate (the share of waypoints beyond the area grown by 0.5 m).
-    The same seed gives bit-identical waypoints.
+    The same seed gives bit-identical waypoints. The JSON records refine (the steps).
     """
     from mastl_cli.cli.outputs import check_writable
 
-    if n_agents < 1 or repeats < 1 or obstacles < 0 or not area > 0 or threads < 1:
-        raise MastlError("--n, --repeats and --threads must be >= 1, --obstacles >= 0 and "
-                         "--area > 0")
+    if n_agents < 1 or repeats < 1 or obstacles < 0 or not area > 0 or threads < 1 \
+            or refine < 0:
+        raise MastlError("--n, --repeats and --threads must be >= 1, --obstacles and --refine "
+                         ">= 0 and --area > 0")
     if not time_limit > 0 or not 0 < region_scale <= 1:
         raise MastlError("--time-limit must be > 0 and --region-scale in (0, 1]")
     if planner not in LEARNED + MILP:
         raise MastlError(f"unknown planner '{planner}'; choose one of "
                          f"{', '.join(LEARNED + MILP)}")
-    if checkpoint is not None and planner in MILP:
-        raise MastlError("--checkpoint is for the learned planners, not the MILP")
+    if (checkpoint is not None or refine) and planner in MILP:
+        raise MastlError("--checkpoint and --refine are for the learned planners, not the MILP")
     if output is not None:
         check_writable(output)
 
@@ -91,7 +98,7 @@ def plan_command(
         waypoints, seconds, status = solved.waypoints, solved.planning_time_s, solved.status
     else:
         waypoints, seconds, status = _learned_plan(spec, env, params, episode, planner,
-                                                   checkpoint, repeats)
+                                                   checkpoint, repeats, refine)
         status = ("ok",) * n_agents
     measures = plan_measures(spec, waypoints, area)
     plan = Plan(spec_path=str(spec_path), spec_text=spec.source, env=env.name, seed=seed,
@@ -102,7 +109,7 @@ def plan_command(
                 start_states=np.asarray(episode.agents, np.float64),
                 waypoints=np.asarray(waypoints, np.float64), planning_time_s=seconds,
                 agent_status=status, plan_robustness=tuple(measures.robustness.tolist()),
-                plan_length_m=tuple(measures.length_m.tolist()))
+                plan_length_m=tuple(measures.length_m.tolist()), refine=refine)
     text = plan_to_json(plan)
     typer.echo(f"plan_satisfied_rate {float(measures.satisfied_rate):.3f} "
                f"({int(np.sum(measures.robustness > 0))} of {n_agents} agents' waypoints satisfy "
@@ -114,10 +121,10 @@ def plan_command(
         atomic_write_text(output, text)
 
 
-def _learned_plan(spec, env, params, episode, planner, checkpoint, repeats):
+def _learned_plan(spec, env, params, episode, planner, checkpoint, repeats, refine):
     from mastl_cli.planning.checkpoints import load_learned_planner
     from mastl_cli.planning.timing import time_warm
 
-    plan, weights = load_learned_planner(spec, env, params, planner, checkpoint)
+    plan, weights = load_learned_planner(spec, env, params, planner, checkpoint, refine)
     timed = time_warm(plan, weights, episode, repeats=repeats)
     return timed.result, timed.mean_s, None

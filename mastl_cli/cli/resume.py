@@ -45,6 +45,10 @@ def command_line(ctx: typer.Context) -> str:
             continue
         if param.param_type_name == "argument":
             words.append(str(value))
+        elif getattr(param, "multiple", False):  # a repeatable option: once per value
+            for item in value:
+                words += [param.opts[0], *(map(str, item) if isinstance(item, tuple)
+                                           else [str(item)])]
         elif isinstance(value, tuple):  # an option of several values, e.g. START END
             words += [param.opts[0], *map(str, value)]
         else:

@@ -262,8 +262,8 @@ def recipe_configs(env: Env, recipe_file: Path | None, width: int | None,
         if recipe.get("env", env.name) != env.name:
             raise RecipeError(f"recipe {recipe_file} is for env {recipe['env']!r}; pass "
                               f"--env {recipe['env']} or another recipe")
-        check_fields(recipe_file, "network", recipe["network"], network)
-        check_fields(recipe_file, "training", recipe["training"],
+        check_fields(f"recipe {recipe_file}", "network", recipe["network"], network)
+        check_fields(f"recipe {recipe_file}", "training", recipe["training"],
                      dataclasses.asdict(TrainConfig()))
     network.update({k: v for k, v in recipe["network"].items() if k != "gnn"})
     network["gnn"] = {**network["gnn"], **recipe["network"].get("gnn", {})}

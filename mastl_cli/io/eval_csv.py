@@ -24,9 +24,11 @@ from mastl_cli.io.atomic import atomic_output
 
 EPISODE_COLUMNS = ("spec", "env", "n", "seed", "planner", "planning_time_s", "finish_rate",
                    "safety_rate", "success_rate", "ttr", "obstacles", "controller",
-                   "finished_agents", "plan_satisfied_rate", "plan_length_m", "outside_rate")
+                   "finished_agents", "plan_satisfied_rate", "plan_length_m", "outside_rate",
+                   "refine")
 # Older files hold a prefix of the columns: without finished_agents (every agent stopped when
-# it finished), or without the plan measures (read as unknown).
+# it finished), without the plan measures (read as unknown), or without refine (plans were
+# never refined: 0).
 _OLDEST_COLUMNS = EPISODE_COLUMNS[:12]
 RATE_COLUMNS = ("finish_rate", "safety_rate", "success_rate", "plan_satisfied_rate",
                 "outside_rate")
@@ -67,6 +69,7 @@ class EpisodeRow:
     plan_satisfied_rate: float | None = None
     plan_length_m: float | None = None  # mean over the agents
     outside_rate: float | None = None
+    refine: int = 0  # test-time refinement steps of learned plans (mastl_cli.planning.refine)
 
     @property
     def key(self) -> EpisodeKey:
@@ -78,10 +81,10 @@ class EpisodeRow:
 
     @property
     def settings(self) -> str:
-        return run_settings(self.obstacles, self.controller, self.finished_agents)
+        return run_settings(self.obstacles, self.controller, self.finished_agents, self.refine)
 
 
-_INT_COLUMNS = ("n", "seed", "obstacles")
+_INT_COLUMNS = ("n", "seed", "obstacles", "refine")
 _TEXT_COLUMNS = ("spec", "env", "planner", "controller", "finished_agents")
 
 
@@ -220,10 +223,11 @@ class CellSummary:
 SUMMARY_COLUMNS = tuple(field.name for field in fields(CellSummary))
 
 
-def run_settings(obstacles: int, controller: str, finished_agents: str) -> str:
+def run_settings(obstacles: int, controller: str, finished_agents: str, refine: int = 0) -> str:
     """What, besides the cell, decides an episode's numbers: the episodes of one cell must
     agree on it for their mean to mean anything."""
-    return f"obstacles={obstacles} controller={controller} finished_agents={finished_agents}"
+    return (f"obstacles={obstacles} controller={controller} finished_agents={finished_agents}"
+            + (f" refine={refine}" if refine else ""))
 
 
 def summarize_cells(rows: Iterable[EpisodeRow]) -> list[CellSummary]:

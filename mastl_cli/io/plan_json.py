@@ -17,6 +17,8 @@ Schema (format "mastl-plan", version 1; documented in man/mastl-plan.5):
                 spec's own regions (> 0: the waypoints satisfy it); a spec that holds or fails
                 whatever the waypoints is written as +-ROBUSTNESS_BOUND
   plan_length_m     optional [n] floats: each agent's waypoint path length
+  refine        optional int: Adam steps of test-time refinement the learned plan had (0: the
+                network's plan as it is; absent in older files, read as 0)
 """
 
 from __future__ import annotations
@@ -59,6 +61,7 @@ class Plan:
     spec_sha256: str = field(default="")
     plan_robustness: tuple[float, ...] | None = None
     plan_length_m: tuple[float, ...] | None = None
+    refine: int = 0  # test-time refinement steps (mastl_cli.planning.refine; 0: none)
 
     def __post_init__(self):
         if not self.spec_sha256:
@@ -96,6 +99,7 @@ def plan_to_dict(plan: Plan) -> dict:
         "start_states": plan.start_states.tolist(),
         "waypoints": plan.waypoints.tolist(),
         "planning_time_s": plan.planning_time_s,
+        "refine": plan.refine,
     }
     if plan.agent_status is not None:
         data["agent_status"] = list(plan.agent_status)
@@ -184,7 +188,10 @@ def plan_from_dict(data, where: str = "the plan") -> Plan:
         area_size=_field(data, "area_size", float, where), obstacle_centers=centers,
         obstacle_half_sizes=half_sizes, obstacle_angles=angles, start_states=starts,
         waypoints=waypoints, planning_time_s=_field(data, "planning_time_s", float, where),
-        agent_status=None if status is None else tuple(status), **measures)
+        agent_status=None if status is None else tuple(status), **measures,
+        refine=_field(data, "refine", int, where) if "refine" in data else 0)
+    if plan.refine < 0:
+        raise PlanError(f"{where}: 'refine' must be at least 0")
     recorded = spec.get("sha256")
     if recorded is not None and recorded != plan.spec_sha256:
         raise PlanError(f"{where}: its spec text does not match its spec sha256; the file was "

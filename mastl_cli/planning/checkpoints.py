@@ -16,7 +16,11 @@ from mastl_cli.envs import Env, WorldParams
 from mastl_cli.errors import MastlError
 from mastl_cli.io.checkpoint import CheckpointError, load_checkpoint, read_metadata
 from mastl_cli.nn.gnn import GnnConfig
+from mastl_cli.planning.losses import LossContext, workspace_bounds
 from mastl_cli.planning.planner import PlannerConfig, init_planner, plan_waypoints
+from mastl_cli.planning.refine import refine_waypoints
+from mastl_cli.planning.train_config import PlannerTrainConfig
+from mastl_cli.stl import compile_spec
 
 KIND = "planner"
 SHIPPED = Path(__file__).resolve().parents[2] / "checkpoints" / "planner"
@@ -81,14 +85,33 @@ def resolve_planner_checkpoint(spec: Spec, env: Env, planner: str,
 
 
 def load_learned_planner(spec: Spec, env: Env, params: WorldParams, planner: str,
-                         checkpoint: Path | None = None):
+                         checkpoint: Path | None = None, refine: int = 0):
     """(plan, weights) for a learned planner of kind `planner`: plan(weights, state) is the
-    jitted waypoints [N, T+1, 2] of one episode; the checkpoint is the given or shipped one."""
+    jitted waypoints [N, T+1, 2] of one episode; the checkpoint is the given or shipped one.
+    With `refine` > 0, the network's plan is refined by that many Adam steps on the
+    checkpoint's own training loss (mastl_cli.planning.refine)."""
+    if refine < 0:
+        raise MastlError(f"refinement steps must be >= 0, got {refine}")
     directory = resolve_planner_checkpoint(spec, env, planner, checkpoint)
-    config, weights, _ = load_planner(directory, spec, env)
+    config, weights, metadata = load_planner(directory, spec, env)
     if config.kind != planner:
         raise MastlError(f"checkpoint {directory} is a {config.kind} planner, not {planner}; "
                          f"pass --planner {config.kind} or another checkpoint")
-    plan = jax.jit(lambda weights, state: plan_waypoints(weights, state, env, params, config,
-                                                         spec.plan.length))
-    return plan, weights
+    context = LossContext(compile_spec(spec), env, params, None, None, spec.plan.interval,
+                          workspace_bounds(spec, params.area_size))
+    loss_config = _training_config(directory, metadata) if refine else None
+
+    def plan(weights, state):
+        waypoints = plan_waypoints(weights, state, env, params, config, spec.plan.length)
+        return refine_waypoints(waypoints, state, context, loss_config, refine)
+
+    return jax.jit(plan), weights
+
+
+def _training_config(directory: Path, metadata: dict) -> PlannerTrainConfig:
+    try:
+        return PlannerTrainConfig(**metadata.get("training", {}))
+    except TypeError:
+        raise CheckpointError(f"checkpoint {directory} records training settings this mastl "
+                              "does not know, so it cannot refine its plans; plan without "
+                              "--refine or retrain it") from None

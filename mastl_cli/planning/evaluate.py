@@ -54,15 +54,17 @@ class EpisodeScore(NamedTuple):
 
 def plan_cell(spec: Spec, env: Env, params: WorldParams, planner: str, episodes: EnvState,
               *, checkpoint: Path | None = None, milp_config=None,
-              timing_repeats: int = 10) -> CellPlans:
+              timing_repeats: int = 10, refine: int = 0) -> CellPlans:
     """Plans for a batch of episodes [S, N, ...]. Learned planners: one vmapped call for the
     waypoints, then each episode's warm planning time (mean of `timing_repeats` runs of that
     episode alone). MILP: each episode's time is the sum of its cold per-agent solves; the
     shared plan does not depend on the starts, so it is solved once and every episode is
-    charged that solve."""
+    charged that solve. `refine`: test-time refinement steps of learned plans (timed with
+    them)."""
     n_episodes = episodes.agents.shape[0]
     if planner in LEARNED_PLANNERS:
-        plan_one, weights = load_learned_planner(spec, env, params, planner, checkpoint)
+        plan_one, weights = load_learned_planner(spec, env, params, planner, checkpoint,
+                                                 refine)
         waypoints = jax.jit(jax.vmap(plan_one, in_axes=(None, 0)))(weights, episodes)
         times = tuple(time_warm(plan_one, weights, jax.tree.map(lambda a: a[i], episodes),
                                 repeats=timing_repeats).mean_s for i in range(n_episodes))
@@ -126,11 +128,12 @@ def evaluate_cell(spec: Spec, env: Env, params: WorldParams, planner: str, n_age
                   seeds: list[int], controller: Callable, controller_weights, *,
                   checkpoint: Path | None = None, milp_config=None,
                   follow: FollowConfig = FollowConfig(), timing_repeats: int = 10,
-                  on_progress: Callable[[int, int], None] | None = None
+                  on_progress: Callable[[int, int], None] | None = None, refine: int = 0
                   ) -> list[EpisodeScore]:
     episodes = planning_episodes(env, params, n_agents, seeds)
     plans = plan_cell(spec, env, params, planner, episodes, checkpoint=checkpoint,
-                      milp_config=milp_config, timing_repeats=timing_repeats)
+                      milp_config=milp_config, timing_repeats=timing_repeats,
+                      refine=refine)
     measures = plan_measures(spec, plans.waypoints, params.area_size)
     outcome = run_episodes(env, params, spec, episodes, plans.waypoints, controller,
                            controller_weights, follow, on_progress)
@@ -145,5 +148,6 @@ def evaluate_cell(spec: Spec, env: Env, params: WorldParams, planner: str, n_age
     return scores
 
 
-__all__ = ["ALL_PLANNERS", "CellPlans", "EpisodeScore", "MILP_PLANNERS", "evaluate_cell",
+__all__ = ["ALL_PLANNERS", "CellPlans", "EpisodeScore", "LEARNED_PLANNERS", "MILP_PLANNERS",
+           "evaluate_cell",
            "milp_solves", "plan_cell", "run_episodes", "spec_name"]

@@ -9,7 +9,7 @@ so a checkpoint of it resumes bit-for-bit.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable, NamedTuple
 
 import jax
@@ -19,100 +19,77 @@ from jax import Array
 
 from mastl_cli.dsl.spec import Spec
 from mastl_cli.envs import Env, WorldParams
-from mastl_cli.errors import MastlError
 from mastl_cli.io.checkpoint import (
     CheckpointError,
     load_checkpoint,
     load_train_state,
     save_checkpoint,
 )
-from mastl_cli.io.training_loop import run_resumable
-from mastl_cli.planning.checkpoints import KIND, network_metadata, spec_metadata
-from mastl_cli.planning.losses import (
-    ACHIEVABILITY,
-    ROBUSTNESS_TRACES,
-    TERMS,
-    LossContext,
-    planner_loss,
-    workspace_bounds,
+from mastl_cli.io.recipe import (
+    RecipeError,
+    apply_setting,
+    check_fields,
+    load_recipe,
+    optional_fields,
+    parse_setting,
 )
+from mastl_cli.io.training_loop import run_resumable
+from mastl_cli.planning.checkpoints import (
+    KIND,
+    config_from_metadata,
+    network_metadata,
+    spec_metadata,
+)
+from mastl_cli.planning.losses import LossContext, planner_loss, workspace_bounds
 from mastl_cli.planning.planner import PlannerConfig, init_planner, plan_waypoints
-from mastl_cli.sim import FollowConfig
-from mastl_cli.stl import SMOOTH_OPERATORS, compile_spec
+from mastl_cli.planning.train_config import PlannerTrainConfig
+from mastl_cli.stl import compile_spec
+
+# `mastl train`'s recipe when none is given: the one recipe meant to plan any spec well
+DEFAULT_RECIPE = Path(__file__).resolve().parents[2] / "recipes" / "planner" / "default.yaml"
 
 
-@dataclass(frozen=True)
-class PlannerTrainConfig:
-    n_agents: int = 8
-    # each Adam step also trains on episodes of these agent counts, with as many agents in all
-    # as the main batch (batch_size * n_agents / n episodes, at least 1): the GNN then sees the
-    # crowds it will plan for, not only 8-agent graphs
-    also_n_agents: tuple[int, ...] = ()
-    n_obstacles: int = 0
-    area_size: float = 4.0
-    batch_size: int = 16  # episodes per Adam step
-    steps: int = 1500
-    learning_rate: float = 1e-3
-    final_learning_rate: float = 1e-4
-    grad_clip: float = 1.0
-    achievability: str = "code"
-    lambda_stl: float = 0.5
-    lambda_ach: float = 10.0
-    lambda_sep: float = 10.0
-    separation_distance: float = 0.5  # waypoints of two agents at one plan time, at least
-    # lambda_sep and lambda_park ramp linearly from 0 to full between these fractions of the
-    # steps (both 0: full from the start); a plan that first learns the spec is then spread
-    separation_ramp: tuple[float, float] = (0.0, 0.0)
-    # the last waypoint (where a finished agent parks) at least this far from every waypoint
-    # of the others (0: off)
-    parking_distance: float = 0.0
-    lambda_park: float = 10.0
-    # waypoints outside the area grown to hold the spec's regions (losses.workspace_term)
-    lambda_workspace: float = 0.0
-    # the path each agent drives, start through its waypoints (losses.length_term), ramped in
-    # between these fractions of the steps like the separation
-    lambda_length: float = 0.0
-    length_ramp: tuple[float, float] = (0.0, 0.0)
-    robustness_target: float | None = 0.45  # robustness counts up to this (a hinge)
-    # the plan's own robustness also counts, up to this second hinge (None: off); see
-    # losses.planner_loss
-    plan_robustness_target: float | None = None
-    # what the STL term scores: the waypoints ("plan") or also where a follower reaches them
-    # ("reach", see losses.trace_robustness)
-    robustness_trace: str = "plan"
-    goal_radius: float = FollowConfig.goal_radius  # the follower's r_goal, for "reach"
-    temperature: float = 20.0  # hardness of the smooth max/min
-    operator: str = "logsumexp"
-    seed: int = 0
+def recipe_configs(env: Env, recipe_file: Path | None, given: dict[tuple[str, ...], object],
+                   settings: list[str]) -> tuple[PlannerConfig, PlannerTrainConfig]:
+    """The network and training configs of a new run: PlannerConfig's and
+    PlannerTrainConfig's defaults, then the recipe's settings (DEFAULT_RECIPE when none is
+    given; mastl_cli.io.recipe), then the command's options in `given` ((section, name...) ->
+    value), then the --set KEY=VALUE `settings`, each checked against the known settings."""
+    network_defaults = network_metadata(PlannerConfig())
+    training_defaults = dataclasses.asdict(PlannerTrainConfig())
+    path = DEFAULT_RECIPE if recipe_file is None else recipe_file
+    recipe = load_recipe(path)
+    if recipe.get("env", env.name) != env.name:
+        raise RecipeError(f"recipe {path} is for env {recipe['env']!r}; pass --env "
+                          f"{recipe['env']} or another recipe")
+    known = {"network": network_defaults, "training": training_defaults}
+    optional = {"network": optional_fields(PlannerConfig),
+                "training": optional_fields(PlannerTrainConfig)}
+    for section in known:
+        check_fields(f"recipe {path}", section, recipe[section], known[section],
+                     optional[section])
+    for parts, value in given.items():
+        apply_setting(recipe, parts, value)
+    for text in settings:
+        parts, value = parse_setting(text, known)
+        fields = {parts[-1]: value}
+        check_fields("--set", ".".join(parts[:-1]), fields,
+                     _group(known, parts[:-1]), optional[parts[0]] if len(parts) == 2
+                     else frozenset())
+        apply_setting(recipe, parts, value)
+    network = {**network_defaults, **recipe["network"],
+               "gnn": {**network_defaults["gnn"], **recipe["network"].get("gnn", {})}}
+    try:
+        return (config_from_metadata(network),
+                PlannerTrainConfig(**{**training_defaults, **recipe["training"]}))
+    except TypeError as error:  # a value of the right type that the config cannot take
+        raise RecipeError(f"recipe {path}: {error}") from None
 
-    def __post_init__(self):
-        if self.achievability not in ACHIEVABILITY:
-            raise MastlError(f"unknown achievability loss '{self.achievability}'; choose one "
-                             f"of {', '.join(ACHIEVABILITY)}")
-        if self.robustness_trace not in ROBUSTNESS_TRACES:
-            raise MastlError(f"unknown robustness trace '{self.robustness_trace}'; choose one "
-                             f"of {', '.join(ROBUSTNESS_TRACES)}")
-        if self.operator not in SMOOTH_OPERATORS:
-            raise MastlError(f"unknown smooth operator '{self.operator}'; choose one of "
-                             f"{', '.join(SMOOTH_OPERATORS)}")
-        object.__setattr__(self, "separation_ramp", tuple(self.separation_ramp))  # from JSON
-        object.__setattr__(self, "length_ramp", tuple(self.length_ramp))
-        object.__setattr__(self, "also_n_agents", tuple(self.also_n_agents))
-        if any(n < 1 for n in (self.n_agents, *self.also_n_agents)):
-            raise MastlError("every agent count to train on must be >= 1")
-        if self.plan_robustness_target is not None and not self.plan_robustness_target > 0:
-            raise MastlError(f"the plan robustness target must be positive, got "
-                             f"{self.plan_robustness_target}")
-        for name in ("separation_ramp", "length_ramp"):
-            start, end = getattr(self, name)
-            if not 0 <= start <= end <= 1:
-                raise MastlError(f"{name} must satisfy 0 <= start <= end <= 1, got {start} "
-                                 f"and {end}")
-        weights = {term.weight for term in TERMS.values()}
-        negative = sorted(name for name in weights if getattr(self, name) < 0)
-        if negative:
-            raise MastlError(f"loss weights must be >= 0; {negative[0]} is "
-                             f"{getattr(self, negative[0])}")
+
+def _group(known: dict, parts: tuple[str, ...]) -> dict:
+    for name in parts:
+        known = known[name]
+    return known
 
 
 class PlannerTrainState(NamedTuple):

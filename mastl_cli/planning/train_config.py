@@ -1,0 +1,87 @@
+"""The planner's training settings: a checkpoint's `training` block and a recipe's."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from mastl_cli.errors import MastlError
+from mastl_cli.planning.losses import ACHIEVABILITY, ROBUSTNESS_TRACES, TERMS
+from mastl_cli.sim import FollowConfig
+from mastl_cli.stl import SMOOTH_OPERATORS
+
+
+@dataclass(frozen=True)
+class PlannerTrainConfig:
+    n_agents: int = 8
+    # each Adam step also trains on episodes of these agent counts, with as many agents in all
+    # as the main batch (batch_size * n_agents / n episodes, at least 1): the GNN then sees the
+    # crowds it will plan for, not only 8-agent graphs
+    also_n_agents: tuple[int, ...] = ()
+    n_obstacles: int = 0
+    area_size: float = 4.0
+    batch_size: int = 16  # episodes per Adam step
+    steps: int = 1500
+    learning_rate: float = 1e-3
+    final_learning_rate: float = 1e-4
+    grad_clip: float = 1.0
+    achievability: str = "code"
+    lambda_stl: float = 0.5
+    lambda_ach: float = 10.0
+    lambda_sep: float = 10.0
+    separation_distance: float = 0.5  # waypoints of two agents at one plan time, at least
+    # lambda_sep and lambda_park ramp linearly from 0 to full between these fractions of the
+    # steps (both 0: full from the start); a plan that first learns the spec is then spread
+    separation_ramp: tuple[float, float] = (0.0, 0.0)
+    # the last waypoint (where a finished agent parks) at least this far from every waypoint
+    # of the others (0: off)
+    parking_distance: float = 0.0
+    lambda_park: float = 10.0
+    # waypoints outside the area grown to hold the spec's regions (losses.workspace_term)
+    lambda_workspace: float = 0.0
+    # the path each agent drives, start through its waypoints (losses.length_term), ramped in
+    # between these fractions of the steps like the separation
+    lambda_length: float = 0.0
+    length_ramp: tuple[float, float] = (0.0, 0.0)
+    robustness_target: float | None = 0.45  # robustness counts up to this (a hinge)
+    # the plan's own robustness also counts, up to this second hinge (None: off); see
+    # losses.planner_loss
+    plan_robustness_target: float | None = None
+    # what the STL term scores: the waypoints ("plan") or also where a follower reaches them
+    # ("reach", see losses.trace_robustness)
+    robustness_trace: str = "plan"
+    goal_radius: float = FollowConfig.goal_radius  # the follower's r_goal, for "reach"
+    temperature: float = 20.0  # hardness of the smooth max/min
+    operator: str = "logsumexp"
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.achievability not in ACHIEVABILITY:
+            raise MastlError(f"unknown achievability loss '{self.achievability}'; choose one "
+                             f"of {', '.join(ACHIEVABILITY)}")
+        if self.robustness_trace not in ROBUSTNESS_TRACES:
+            raise MastlError(f"unknown robustness trace '{self.robustness_trace}'; choose one "
+                             f"of {', '.join(ROBUSTNESS_TRACES)}")
+        if self.operator not in SMOOTH_OPERATORS:
+            raise MastlError(f"unknown smooth operator '{self.operator}'; choose one of "
+                             f"{', '.join(SMOOTH_OPERATORS)}")
+        object.__setattr__(self, "separation_ramp", tuple(self.separation_ramp))  # from JSON
+        object.__setattr__(self, "length_ramp", tuple(self.length_ramp))
+        object.__setattr__(self, "also_n_agents", tuple(self.also_n_agents))
+        if any(n < 1 for n in (self.n_agents, *self.also_n_agents)):
+            raise MastlError("every agent count to train on must be >= 1")
+        if self.plan_robustness_target is not None and not self.plan_robustness_target > 0:
+            raise MastlError(f"the plan robustness target must be positive, got "
+                             f"{self.plan_robustness_target}")
+        for name in ("separation_ramp", "length_ramp"):
+            start, end = getattr(self, name)
+            if not 0 <= start <= end <= 1:
+                raise MastlError(f"{name} must satisfy 0 <= start <= end <= 1, got {start} "
+                                 f"and {end}")
+        weights = {term.weight for term in TERMS.values()}
+        negative = sorted(name for name in weights if getattr(self, name) < 0)
+        if negative:
+            raise MastlError(f"loss weights must be >= 0; {negative[0]} is "
+                             f"{getattr(self, negative[0])}")
+
+
+__all__ = ["PlannerTrainConfig"]
