@@ -1,12 +1,13 @@
 #!/usr/bin/env python3
 """Warm planning time of the shipped learned planners, as `mastl plan` measures it.
 
-    python bench/planning_time.py [--env dubins] [--n 32] [--seeds 5] [--csv OUT.csv]
+    python bench/planning_time.py [--env dubins] [--n 8 32 128] [--refine 0 50] [--seeds 5]
+        [--csv OUT.csv]
 
-For each shipped spec and learned planner: one episode per seed (planning_episode, as `mastl
-plan --seed S`), the plan compiled once, then timed warm 20 times to block_until_ready
-(planning.timing.time_warm, the plan JSON's planning_time_s). The table gives the median
-over seeds of those means, in milliseconds.
+For each shipped spec, N, learned planner and refinement (`mastl plan --refine STEPS`): one
+episode per seed (planning_episode, as `mastl plan --seed S`), the plan compiled once, then
+timed warm 20 times to block_until_ready (planning.timing.time_warm, the plan JSON's
+planning_time_s). The table gives the median over seeds of those means, in milliseconds.
 """
 
 from __future__ import annotations
@@ -31,25 +32,31 @@ ROOT = Path(__file__).resolve().parent.parent
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="dubins")
-    parser.add_argument("--n", type=int, default=32)
+    parser.add_argument("--n", type=int, nargs="+", default=[32])
+    parser.add_argument("--refine", type=int, nargs="+", default=[0],
+                        help="refinement steps (0: the network's plan alone)")
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--planner", nargs="+", default=["gnn-ode", "ode"])
     parser.add_argument("--csv", metavar="OUT.csv", help="also write the table as CSV")
     args = parser.parse_args()
     env = get_env(args.env)
     params = planning_params(env, 0)
-    header = ["spec", "N", *(f"{planner} (ms)" for planner in args.planner)]
+    columns = [(planner, refine) for planner in args.planner for refine in args.refine]
+    header = ["spec", "N", *(f"{planner}{f' refine {refine}' if refine else ''} (ms)"
+                             for planner, refine in columns)]
     rows = []
     for name in SPECS:
         spec = load_spec(ROOT / "specs" / f"{name}.stl")
-        row = [name, str(args.n)]
-        for planner in args.planner:
-            plan, weights = load_learned_planner(spec, env, params, planner, None)
-            means = [time_warm(plan, weights, planning_episode(env, params, args.n, seed)).mean_s
-                     for seed in range(args.seeds)]
-            row.append(f"{1e3 * statistics.median(means):.2f}")
-            print(f"{name} {planner}: {row[-1]} ms", file=sys.stderr, flush=True)
-        rows.append(row)
+        for n in args.n:
+            row = [name, str(n)]
+            for planner, refine in columns:
+                plan, weights = load_learned_planner(spec, env, params, planner, None, refine)
+                means = [time_warm(plan, weights, planning_episode(env, params, n, seed)).mean_s
+                         for seed in range(args.seeds)]
+                row.append(f"{1e3 * statistics.median(means):.2f}")
+                print(f"{name} N={n} {header[len(row) - 1]}: {row[-1]}", file=sys.stderr,
+                      flush=True)
+            rows.append(row)
     print(markdown(header, rows), end="")
     if args.csv:
         write_csv(args.csv, header, rows)

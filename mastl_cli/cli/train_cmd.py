@@ -30,7 +30,8 @@ def train_command(
         None, "--set", metavar="KEY=VALUE",
         help="Override one setting of the recipe (repeatable): training.NAME, network.NAME, "
              "network.gnn.NAME, or a bare NAME, e.g. --set lambda_length=0.1 --set "
-             "network.gnn.width=32. The names are the metadata's (man mastl-train).",),
+             "network.gnn.width=32: the keys of a checkpoint's metadata.json (a wrong one is "
+             "refused with the list of known ones)."),
     n_agents: Optional[int] = typer.Option(
         None, "--n", metavar="N", help="Agents per training episode (training.n_agents)."),
     steps: Optional[int] = typer.Option(None, "--steps", metavar="STEPS",
