@@ -38,6 +38,8 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--planner", nargs="+", default=["gnn-ode", "ode"])
     parser.add_argument("--csv", metavar="OUT.csv", help="also write the table as CSV")
+    parser.add_argument("--planner-root", type=Path,
+                        help="planners from DIR/SPEC/ENV/PLANNER (default: the shipped ones)")
     args = parser.parse_args()
     env = get_env(args.env)
     params = planning_params(env, 0)
@@ -50,7 +52,10 @@ def main() -> None:
         for n in args.n:
             row = [name, str(n)]
             for planner, refine in columns:
-                plan, weights = load_learned_planner(spec, env, params, planner, None, refine)
+                checkpoint = (None if args.planner_root is None
+                              else args.planner_root / name / env.name / planner)
+                plan, weights = load_learned_planner(spec, env, params, planner, checkpoint,
+                                                     refine)
                 means = [time_warm(plan, weights, planning_episode(env, params, n, seed)).mean_s
                          for seed in range(args.seeds)]
                 row.append(f"{1e3 * statistics.median(means):.2f}")
