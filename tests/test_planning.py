@@ -414,3 +414,37 @@ def test_refinement_raises_robustness_keeps_the_better_plan_and_vmaps(spec):
     np.testing.assert_allclose(one, refined[1], atol=1e-5)
     second = plans[1]
     assert refine_waypoints(second, starts, context, config, 0) is second
+
+
+@pytest.mark.slow
+def test_validation_keeps_the_weights_that_planned_held_out_episodes_best(spec):
+    from mastl_cli.planning.train_planner import held_out_episodes
+
+    env = get_env("si")
+    controller, controller_weights = get_controller("nominal", env)
+    planner = PlannerConfig(kind="ode")
+    config = PlannerTrainConfig(n_agents=3, batch_size=2, steps=6, learning_rate=5e-2,
+                                final_learning_rate=5e-2, validate_every=2,
+                                validation_episodes=4, achievability="none")
+    trainer = make_train(env, spec, planner, config, controller, controller_weights)
+    held_out = held_out_episodes(env, trainer.params, config)
+    compiled = compile_spec(spec)
+    state = trainer.init()
+    scores, weights = {}, {}
+    for _ in range(6):
+        state, metrics = trainer.iterate(state)
+        step = int(state.iteration)
+        if step % 2 == 0:  # brute force: plan the held-out episodes with these weights
+            plans = jax.vmap(lambda s: plan_waypoints(state.weights, s, env, trainer.params,
+                                                      planner, 4))(held_out)
+            scores[step] = float(jnp.mean(compiled.robustness(plans) > 0))
+            weights[step] = state.weights
+    best = max(scores, key=lambda k: (scores[k], -k))  # the earliest of the best
+    assert int(state.best_iteration) == best
+    np.testing.assert_allclose(float(state.best_satisfied), scores[best])
+    for got, want in zip(jax.tree.leaves(state.best_weights), jax.tree.leaves(weights[best])):
+        np.testing.assert_array_equal(got, want)
+    # the held-out episodes are not the training stream's
+    first_batch = jax.vmap(lambda k: env.reset(k, trainer.params, 3))(
+        jax.random.split(jax.random.split(trainer.init().key, 2)[1], 2))
+    assert not np.allclose(first_batch.agents[0], held_out.agents[0])

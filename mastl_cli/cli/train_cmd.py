@@ -117,7 +117,10 @@ def train_command(
                              f"{metrics['satisfied']:.2f}, achievability "
                              f"{metrics['achievability']:.4f}, separation "
                              f"{metrics['separation']:.4f}, length {metrics['length']:.2f}, "
-                             f"workspace {metrics['workspace']:.4f}\n")
+                             f"workspace {metrics['workspace']:.4f}"
+                             + (f", held-out plans satisfied (best) "
+                                f"{metrics['held_out_satisfied']:.2f}"
+                                if config.validate_every else "") + "\n")
                 stderr.flush()
 
         state = run_planner_training(env, spec, planner_config, config, policy, weights,

@@ -22,7 +22,8 @@ from mastl_cli.errors import MastlError
 SECTIONS = ("env", "network", "training", "about")
 # what a checkpoint's metadata.json records besides a recipe's sections
 CHECKPOINT_KEYS = ("format", "format_version", "kind", "mastl_version", "spec", "controller",
-                   "iterations_done", "training_time_s", "command", "hardware", "files")
+                   "iterations_done", "training_time_s", "command", "hardware", "files",
+                   "validation")
 
 
 class RecipeError(MastlError):

@@ -50,6 +50,11 @@ class PlannerTrainConfig:
     # ("reach", see losses.trace_robustness)
     robustness_trace: str = "plan"
     goal_radius: float = FollowConfig.goal_radius  # the follower's r_goal, for "reach"
+    # every this many steps, plan held-out episodes (validation_episodes of n_agents, drawn
+    # from their own seed stream) and keep the weights whose plans satisfy the spec most
+    # often: the checkpoint's weights.npz holds those (0: off, the last weights)
+    validate_every: int = 0
+    validation_episodes: int = 16
     temperature: float = 20.0  # hardness of the smooth max/min
     operator: str = "logsumexp"
     seed: int = 0
@@ -67,6 +72,8 @@ class PlannerTrainConfig:
         object.__setattr__(self, "separation_ramp", tuple(self.separation_ramp))  # from JSON
         object.__setattr__(self, "length_ramp", tuple(self.length_ramp))
         object.__setattr__(self, "also_n_agents", tuple(self.also_n_agents))
+        if self.validate_every < 0 or self.validation_episodes < 1:
+            raise MastlError("validate_every must be >= 0 and validation_episodes >= 1")
         if any(n < 1 for n in (self.n_agents, *self.also_n_agents)):
             raise MastlError("every agent count to train on must be >= 1")
         if self.plan_robustness_target is not None and not self.plan_robustness_target > 0:

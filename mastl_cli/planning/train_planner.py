@@ -18,7 +18,7 @@ import optax
 from jax import Array
 
 from mastl_cli.dsl.spec import Spec
-from mastl_cli.envs import Env, WorldParams
+from mastl_cli.envs import Env, EnvState, WorldParams
 from mastl_cli.io.checkpoint import (
     CheckpointError,
     load_checkpoint,
@@ -97,6 +97,11 @@ class PlannerTrainState(NamedTuple):
     opt_state: optax.OptState
     key: Array
     iteration: Array  # int scalar
+    # with validate_every: the weights that planned the held-out episodes best so far, the
+    # share of those plans that satisfy the spec (-1 before the first validation), and when
+    best_weights: dict
+    best_satisfied: Array
+    best_iteration: Array
 
 
 class PlannerTrainer(NamedTuple):
@@ -108,6 +113,14 @@ class PlannerTrainer(NamedTuple):
 def training_params(env: Env, config: PlannerTrainConfig) -> WorldParams:
     return dataclasses.replace(env.params, n_obstacles=config.n_obstacles,
                                area_size=config.area_size)
+
+
+def held_out_episodes(env: Env, params: WorldParams, config: PlannerTrainConfig) -> EnvState:
+    """The validation episodes [validation_episodes, ...]: a seed stream training never draws
+    (its keys come from splitting PRNGKey(seed); these from folding a constant into it)."""
+    key = jax.random.fold_in(jax.random.PRNGKey(config.seed), 0x5EED)
+    return jax.vmap(lambda k: env.reset(k, params, config.n_agents))(
+        jax.random.split(key, config.validation_episodes))
 
 
 def make_train(env: Env, spec: Spec, planner: PlannerConfig, config: PlannerTrainConfig,
@@ -131,7 +144,24 @@ def make_train(env: Env, spec: Spec, planner: PlannerConfig, config: PlannerTrai
         weight_key, key = jax.random.split(jax.random.PRNGKey(config.seed))
         weights = init_planner(weight_key, env, planner)
         return PlannerTrainState(weights, optimizer.init(weights), key,
+                                 jnp.zeros((), jnp.int32), weights, jnp.asarray(-1.0),
                                  jnp.zeros((), jnp.int32))
+
+    held_out = held_out_episodes(env, params, config) if config.validate_every else None
+
+    def validated(state: PlannerTrainState, weights: dict, iteration: Array):
+        """(best_weights, best_satisfied, best_iteration) after `iteration`'s weights."""
+        if not config.validate_every:
+            return state.best_weights, state.best_satisfied, state.best_iteration
+        satisfied = jax.lax.cond(
+            iteration % config.validate_every == 0,
+            lambda: jnp.mean(compiled.robustness(plan(weights, held_out)) > 0),
+            lambda: jnp.asarray(-1.0))
+        better = satisfied > state.best_satisfied  # ties keep the earlier weights
+        return (jax.tree.map(lambda new, old: jnp.where(better, new, old), weights,
+                             state.best_weights),
+                jnp.maximum(satisfied, state.best_satisfied),
+                jnp.where(better, iteration, state.best_iteration))
 
     def loss_fn(weights, starts, progress):
         waypoints = plan(weights, starts)
@@ -156,8 +186,10 @@ def make_train(env: Env, spec: Spec, planner: PlannerConfig, config: PlannerTrai
                    "robustness_exact": jnp.mean(exact), "satisfied": jnp.mean(exact >= 0),
                    **{name: loss.terms.get(name, zero) for name in
                       ("achievability", "separation", "parking", "workspace", "length")}}
-        return PlannerTrainState(optax.apply_updates(state.weights, updates), opt_state, key,
-                                 state.iteration + 1), metrics
+        weights = optax.apply_updates(state.weights, updates)
+        best = validated(state, weights, state.iteration + 1)
+        metrics["held_out_satisfied"] = best[1]
+        return PlannerTrainState(weights, opt_state, key, state.iteration + 1, *best), metrics
 
     return PlannerTrainer(init, jax.jit(iterate), params)
 
@@ -183,11 +215,16 @@ def run_planner_training(env: Env, spec: Spec, planner: PlannerConfig,
         seconds = float(metadata.get("training_time_s", 0.0))
 
     def save(state: PlannerTrainState, seconds: float) -> None:
-        save_checkpoint(out_dir, state.weights, {
+        validated = config.validate_every and float(state.best_satisfied) >= 0
+        extra = ({"validation": {"best_iteration": int(state.best_iteration),
+                                 "held_out_satisfied": float(state.best_satisfied)}}
+                 if validated else {})
+        save_checkpoint(out_dir, state.best_weights if validated else state.weights, {
             "kind": KIND, "env": env.name, "spec": spec_metadata(spec),
             "network": network_metadata(planner), "training": dataclasses.asdict(config),
             "controller": controller_record, "iterations_done": int(state.iteration),
-            "training_time_s": round(seconds, 1), "command": command}, train_state=state)
+            "training_time_s": round(seconds, 1), "command": command, **extra},
+            train_state=state)
 
     return run_resumable(trainer.iterate, state, total=config.steps,
                          iteration_of=lambda s: int(s.iteration), save=save,
