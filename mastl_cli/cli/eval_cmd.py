@@ -7,6 +7,7 @@ from typing import List, Optional
 
 import typer
 
+from mastl_cli.cli.options import refine_option
 from mastl_cli.errors import MastlError
 
 SPECS_DIR = Path(__file__).resolve().parents[2] / "specs"
@@ -59,12 +60,7 @@ def eval_command(
         help="Learned planners from DIR/SPEC/ENV/PLANNER (default: the shipped "
              "checkpoints/planner)."),
     plots: bool = typer.Option(True, "--plots/--no-plots", help="Draw the bar charts."),
-    refine: int = typer.Option(
-        0, "--refine", metavar="STEPS",
-        help="Refine each learned plan by STEPS Adam steps on all agents' waypoints jointly "
-             "(the planner's training loss without the controller rollout; each agent keeps "
-             "the network's waypoints unless refining raised their exact robustness); "
-             "planning_time_s includes it. 0: off."),
+    refine: int = refine_option(),
 ):
     """Run every combination of spec, N and planner over the same seeds with the GCBF+
     controller (or --controller), write DIR/episodes.csv (a row per episode and planner) and
@@ -220,12 +216,6 @@ def eval_merge_command(
     parts: List[Path] = typer.Argument(..., metavar="DIR...",
                                        help="Folders of mastl eval runs (e.g. its shards)."),
     plots: bool = typer.Option(True, "--plots/--no-plots", help="Draw the bar charts."),
-    refine: int = typer.Option(
-        0, "--refine", metavar="STEPS",
-        help="Refine each learned plan by STEPS Adam steps on all agents' waypoints jointly "
-             "(the planner's training loss without the controller rollout; each agent keeps "
-             "the network's waypoints unless refining raised their exact robustness); "
-             "planning_time_s includes it. 0: off."),
 ):
     """Join the episodes.csv of several mastl eval runs (e.g. --shard parts) into
     OUT/episodes.csv and OUT/summary.csv; the result equals a single run's files."""

@@ -7,6 +7,7 @@ from typing import Optional
 
 import typer
 
+from mastl_cli.cli.options import refine_option
 from mastl_cli.errors import MastlError
 
 LEARNED = ("gnn-ode", "ode")
@@ -40,12 +41,7 @@ def plan_command(
         0.3, "--region-scale", metavar="F",
         help="MILP: plan with every region's size times F (the paper's code: 0.3), so "
              "waypoints lie well inside the regions."),
-    refine: int = typer.Option(
-        0, "--refine", metavar="STEPS",
-        help="Learned planners: refine the network's plan by STEPS Adam steps on all agents' "
-             "waypoints jointly, on the planner's training loss without the controller "
-             "rollout; an agent keeps the network's waypoints unless refining raised their "
-             "exact robustness. planning_time_s includes it. 0: off."),
+    refine: int = refine_option(),
 ):
     """Plan waypoints for N agents from the episode's random starts and print the plan JSON
     (or write it with -o).
