@@ -45,7 +45,7 @@ from mastl_cli.io.checkpoint import (
     load_train_state,
     save_checkpoint,
 )
-from mastl_cli.io.recipe import RecipeError, check_fields, load_recipe
+from mastl_cli.io.recipe import load_checked_recipe
 from mastl_cli.io.training_loop import run_resumable
 
 
@@ -258,13 +258,8 @@ def recipe_configs(env: Env, recipe_file: Path | None, width: int | None,
     network = network_metadata(default_config(env.name))
     recipe = {"network": {}, "training": {}}
     if recipe_file is not None:
-        recipe = load_recipe(recipe_file)
-        if recipe.get("env", env.name) != env.name:
-            raise RecipeError(f"recipe {recipe_file} is for env {recipe['env']!r}; pass "
-                              f"--env {recipe['env']} or another recipe")
-        check_fields(f"recipe {recipe_file}", "network", recipe["network"], network)
-        check_fields(f"recipe {recipe_file}", "training", recipe["training"],
-                     dataclasses.asdict(TrainConfig()))
+        recipe = load_checked_recipe(recipe_file, env.name, {
+            "network": network, "training": dataclasses.asdict(TrainConfig())})
     network.update({k: v for k, v in recipe["network"].items() if k != "gnn"})
     network["gnn"] = {**network["gnn"], **recipe["network"].get("gnn", {})}
     if width is not None:

@@ -59,6 +59,20 @@ def load_recipe(path: Path) -> dict:
     return {key: value for key, value in recipe.items() if key in SECTIONS}
 
 
+def load_checked_recipe(path: Path, env_name: str, known: dict[str, dict],
+                        optional: dict[str, frozenset[str]] | None = None) -> dict:
+    """load_recipe(path), refused with one sentence if it is for another env or a setting of
+    a section in `known` (section -> name -> default) is unknown or of the wrong type."""
+    recipe = load_recipe(path)
+    if recipe.get("env", env_name) != env_name:
+        raise RecipeError(f"recipe {path} is for env {recipe['env']!r}; pass --env "
+                          f"{recipe['env']} or another recipe")
+    for section, defaults in known.items():
+        check_fields(f"recipe {path}", section, recipe[section], defaults,
+                     (optional or {}).get(section, frozenset()))
+    return recipe
+
+
 def check_fields(where: str, section: str, values: dict, known: dict,
                  optional: frozenset[str] = frozenset()) -> None:
     """Refuse (naming `where`, e.g. "recipe FILE") a setting of `section` that is not in

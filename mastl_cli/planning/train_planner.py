@@ -29,7 +29,7 @@ from mastl_cli.io.recipe import (
     RecipeError,
     apply_setting,
     check_fields,
-    load_recipe,
+    load_checked_recipe,
     optional_fields,
     parse_setting,
 )
@@ -58,16 +58,10 @@ def recipe_configs(env: Env, recipe_file: Path | None, given: dict[tuple[str, ..
     network_defaults = network_metadata(PlannerConfig())
     training_defaults = dataclasses.asdict(PlannerTrainConfig())
     path = DEFAULT_RECIPE if recipe_file is None else recipe_file
-    recipe = load_recipe(path)
-    if recipe.get("env", env.name) != env.name:
-        raise RecipeError(f"recipe {path} is for env {recipe['env']!r}; pass --env "
-                          f"{recipe['env']} or another recipe")
     known = {"network": network_defaults, "training": training_defaults}
     optional = {"network": optional_fields(PlannerConfig),
                 "training": optional_fields(PlannerTrainConfig)}
-    for section in known:
-        check_fields(f"recipe {path}", section, recipe[section], known[section],
-                     optional[section])
+    recipe = load_checked_recipe(path, env.name, known, optional)
     for parts, value in given.items():
         apply_setting(recipe, parts, value)
     for text in settings:
