@@ -1,31 +1,32 @@
 #!/bin/sh
 # Trains the planners shipped in checkpoints/planner/ (issue D), two at a time (one per core).
 # Each spec's recipe is a file (recipe() below). Logs go to logs/planner_SPEC_ENV_PLANNER.log.
-# Usage: scripts/train_shipped_planners.sh [SPEC...]   (default: all; re-running resumes
-# unfinished ones, so delete a checkpoint directory to retrain it from scratch)
+# Usage: [ENVS="dubins"] scripts/train_shipped_planners.sh [SPEC...]   (default: all specs and
+# envs; re-running resumes unfinished ones, so delete a checkpoint directory to retrain it)
 set -u
 MASTL=${MASTL:-.venv/bin/mastl}
 mkdir -p logs
 
-# Each spec's recipe is a file: recipes/planner/dubins-2026-12-15/SPEC.yaml (chosen on
-# held-out seeds, see bench/notes/2026-12-15-planner-recipes.md); gnn-ode and ode get the same
-# one. The shipped si and di planners (seq, cover) predate them: recipes/planner/
-# si-di-2026-12-12.yaml. Each checkpoint's metadata.json records its settings and is itself a
-# recipe (mastl train SPEC --env ENV --recipe DIR/metadata.json trains it again).
-RECIPES=${RECIPES:-recipes/planner/dubins-2026-12-15}
+# The DubinsCar planners train with the default recipe (recipes/planner/default.yaml, issue
+# H), gnn-ode and ode alike. The shipped si and di planners (seq, cover) predate it:
+# recipes/planner/si-di-2026-12-12.yaml. Each checkpoint's metadata.json records its settings
+# and is itself a recipe (mastl train SPEC --env ENV --recipe DIR/metadata.json trains it
+# again). PLANNER_ROOT=DIR trains into DIR/SPEC/ENV/PLANNER instead, to compare before shipping.
+PLANNER_ROOT=${PLANNER_ROOT:-checkpoints/planner}
 recipe() {  # spec env -> the recipe options
-    if [ "$2" = dubins ]; then echo "--recipe $RECIPES/$1.yaml"
-    else echo "--recipe recipes/planner/si-di-2026-12-12.yaml"; fi
+    if [ "$2" != dubins ]; then echo "--recipe recipes/planner/si-di-2026-12-12.yaml"; fi
 }
 
 train() {  # spec env planner
-    dir=checkpoints/planner/$1/$2/$3
+    dir=$PLANNER_ROOT/$1/$2/$3
     log=logs/planner_$1_$2_$3.log
     if [ -f "$dir/metadata.json" ]; then
         "$MASTL" train "specs/$1.stl" --env "$2" --resume "$dir" >"$log" 2>&1
     else
+        mkdir -p "$(dirname "$dir")"
         # shellcheck disable=SC2046
-        "$MASTL" train "specs/$1.stl" --env "$2" --planner "$3" $(recipe "$1" "$2") >"$log" 2>&1
+        "$MASTL" train "specs/$1.stl" --env "$2" --planner "$3" --out "$dir" \
+            $(recipe "$1" "$2") >"$log" 2>&1
     fi
     tail -n 1 "$log"
 }
@@ -43,9 +44,11 @@ wanted() {  # spec: listed on the command line, or no list given
 }
 
 SPECS="$*"
+ENVS=${ENVS:-dubins si di}
 jobs_for() {
     for line in "$@"; do
         set -- $line
+        case " $ENVS " in *" $2 "*) ;; *) continue ;; esac
         if wanted "$1"; then echo "$line"; fi
     done
 }

@@ -395,7 +395,7 @@ def test_refinement_raises_robustness_keeps_the_better_plan_and_vmaps(spec):
     compiled = compile_spec(spec)
     context = LossContext(compiled, env, params, None, None, 5, workspace_bounds(spec, 4.0))
     config = PlannerTrainConfig(lambda_sep=1.0, separation_distance=0.3, lambda_workspace=10.0,
-                                lambda_length=0.01)
+                                lambda_length=0.01, robustness_target=0.15)
     starts = planning_episodes(env, params, 4, [0, 1])
     rng = np.random.default_rng(3)
     plans = jnp.asarray(rng.uniform(0.5, 3.5, (2, 4, 5, 2)), jnp.float32)
@@ -403,7 +403,7 @@ def test_refinement_raises_robustness_keeps_the_better_plan_and_vmaps(spec):
     plans = plans.at[0, 0].set(jnp.asarray([[0, 0], [0, 0], [2, 2], [2, 2], [2, 2]],
                                            jnp.float32))
     refine = jax.jit(jax.vmap(lambda p, s: refine_waypoints(p, s, context, config, 60)))
-    refined = refine(plans, starts)
+    refined, taken = refine(plans, starts)
     before, after = compiled.robustness(plans), compiled.robustness(refined)
     assert bool(jnp.all(after >= before))  # never worse, agent by agent
     assert float(jnp.mean(after > 0)) > float(jnp.mean(before > 0))
@@ -411,9 +411,19 @@ def test_refinement_raises_robustness_keeps_the_better_plan_and_vmaps(spec):
     # where refining did not raise the exact robustness, the plan is the one given
     np.testing.assert_array_equal(refined[0, 0], plans[0, 0])
     one = refine_waypoints(plans[1], jax.tree.map(lambda a: a[1], starts), context, config, 60)
-    np.testing.assert_allclose(one, refined[1], atol=1e-5)
+    np.testing.assert_allclose(one.waypoints, refined[1], atol=1e-5)
+    assert int(one.steps) == int(taken[1])
     second = plans[1]
-    assert refine_waypoints(second, starts, context, config, 0) is second
+    assert refine_waypoints(second, starts, context, config, 0).waypoints is second
+    # it stops once every agent is robust by the target: at once for plans at the centres
+    # (robustness 0.5), after some steps, but before the cap, for random ones
+    centred = jnp.broadcast_to(plans[0, 0], plans[1].shape)
+    start = jax.tree.map(lambda a: a[1], starts)
+    assert int(refine_waypoints(centred, start, context, config, 60).steps) == 0
+    assert 0 < int(taken[1]) < 60
+    assert float(jnp.min(compiled.robustness(refined[1]))) >= config.robustness_target
+    unreachable = dataclasses.replace(config, robustness_target=0.6)  # above a box's 0.5
+    assert int(refine_waypoints(plans[1], start, context, unreachable, 60).steps) == 60
 
 
 @pytest.mark.slow

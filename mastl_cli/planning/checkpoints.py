@@ -103,7 +103,7 @@ def load_learned_planner(spec: Spec, env: Env, params: WorldParams, planner: str
 
     def plan(weights, state):
         waypoints = plan_waypoints(weights, state, env, params, config, spec.plan.length)
-        return refine_waypoints(waypoints, state, context, loss_config, refine)
+        return refine_waypoints(waypoints, state, context, loss_config, refine).waypoints
 
     return jax.jit(plan), weights
 

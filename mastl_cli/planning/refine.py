@@ -10,6 +10,8 @@ along the way by exact robustness, and the network's where refinement did not im
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import optax
@@ -21,15 +23,24 @@ from mastl_cli.planning.losses import ROLLOUT_TERMS, LossContext, planner_loss
 REFINE_LEARNING_RATE = 0.05  # m per step at most, about: Adam's steps are near the rate
 
 
+class Refinement(NamedTuple):
+    waypoints: Array  # [N, T+1, 2]
+    steps: Array  # the Adam steps taken (int32)
+
+
 def refine_waypoints(waypoints: Array, start: EnvState, context: LossContext, config,
-                     steps: int, learning_rate: float = REFINE_LEARNING_RATE) -> Array:
-    """Refined waypoints [N, T+1, 2] of one episode (`start` its state at t = 0) after
-    `steps` Adam steps on planner_loss without the rollout terms; `config` holds the loss
-    weights (a PlannerTrainConfig). steps = 0 returns the waypoints unchanged."""
+                     steps: int, learning_rate: float = REFINE_LEARNING_RATE) -> Refinement:
+    """The refined waypoints [N, T+1, 2] of one episode (`start` its state at t = 0) after at
+    most `steps` Adam steps on planner_loss without the rollout terms; `config` holds the loss
+    weights (a PlannerTrainConfig). It stops early once every agent's best waypoints are
+    robust by config.robustness_target (exact robustness; 0 without a target): the STL term's
+    hinge stops pushing there, and most plans of a trained planner get there in a few steps.
+    steps = 0 returns the waypoints unchanged."""
     if steps == 0:
-        return waypoints
+        return Refinement(waypoints, jnp.zeros((), jnp.int32))
     optimizer = optax.adam(learning_rate)
     batch_start = jax.tree.map(lambda a: a[None], start)
+    enough = config.robustness_target or 0.0
 
     def loss(plan):
         return planner_loss(plan[None], batch_start, context, config,
@@ -38,18 +49,23 @@ def refine_waypoints(waypoints: Array, start: EnvState, context: LossContext, co
     def exact(plan):
         return context.spec.robustness(plan)  # [N]
 
-    def step(carry, _):
-        plan, opt_state, best, best_robustness = carry
+    def unfinished(carry):
+        done, _, _, _, best_robustness = carry
+        return (done < steps) & jnp.any(best_robustness < enough)
+
+    def step(carry):
+        done, plan, opt_state, best, best_robustness = carry
         updates, opt_state = optimizer.update(jax.grad(loss)(plan), opt_state, plan)
         plan = optax.apply_updates(plan, updates)
         robustness = exact(plan)
         better = robustness > best_robustness
         best = jnp.where(better[:, None, None], plan, best)
-        return (plan, opt_state, best, jnp.maximum(robustness, best_robustness)), None
+        return done + 1, plan, opt_state, best, jnp.maximum(robustness, best_robustness)
 
-    initial = (waypoints, optimizer.init(waypoints), waypoints, exact(waypoints))
-    (_, _, best, _), _ = jax.lax.scan(step, initial, None, length=steps)
-    return best
+    initial = (jnp.zeros((), jnp.int32), waypoints, optimizer.init(waypoints), waypoints,
+               exact(waypoints))
+    done, _, _, best, _ = jax.lax.while_loop(unfinished, step, initial)
+    return Refinement(best, done)
 
 
-__all__ = ["REFINE_LEARNING_RATE", "refine_waypoints"]
+__all__ = ["REFINE_LEARNING_RATE", "Refinement", "refine_waypoints"]
