@@ -51,7 +51,8 @@ def main() -> None:
     config = dataclasses.replace(MilpConfig(), time_limit_s=args.time_limit,
                                  threads=args.threads)
     print(f"scipy {scipy.__version__} milp (HiGHS), time limit {args.time_limit:g} s per agent, "
-          f"{args.threads} thread(s), {args.seeds} seed(s), regions x {config.region_scale}",
+          f"{args.threads} thread(s), {args.seeds} seed(s), margin from region scale "
+          f"{config.region_scale}",
           file=sys.stderr)
     header = ["spec", "N", "mean solve per agent (s)", "planning per episode (s)",
               "not optimal", "shared (s)", "paper STLPY (s)"]

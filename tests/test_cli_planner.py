@@ -138,8 +138,8 @@ def test_milp_plans_carry_each_agents_status(tmp_path):
     assert result.exit_code == 0, result.output
     plan = json.loads(result.stdout)
     assert plan["agent_status"] == ["optimal", "optimal"] and plan["planner"] == "milp"
-    # planned in regions shrunk to 0.3, scored on the spec's own: well inside, so satisfied
-    assert min(plan["plan_robustness"]) > 0 and "plan_satisfied_rate 1.000" in result.stderr
+    # region scale 0.3 of the unit boxes: a margin of 0.35 beyond 0.1; the best is 0.5
+    assert min(plan["plan_robustness"]) >= 0.45 and "plan_satisfied_rate 1.000" in result.stderr
     assert np.asarray(plan["waypoints"]).shape == (2, 5, 2)
     shared = json.loads(invoke("plan", spec, "--env", "dubins", "--n", "3", "--planner",
                                "milp-shared").stdout)
@@ -149,6 +149,18 @@ def test_milp_plans_carry_each_agents_status(tmp_path):
                                       "ball(center=(0, 0), radius=0.5)"))
     result = invoke("plan", ball, "--env", "dubins", "--n", "2", "--planner", "milp")
     assert result.exit_code == 2 and "cannot encode ball regions" in result.stderr
+    # an avoided box is kept --margin away (beyond 0.1) on the spec's own regions
+    avoid = tmp_path / "avoid.stl"
+    avoid.write_text(TINY_SPEC.replace("spec = ", "region K = box(center=(1, 1), size=0.6)\n"
+                                                 "spec = always not in(K) and "))
+    plan = json.loads(invoke("plan", avoid, "--env", "dubins", "--n", "2", "--planner", "milp",
+                             "--margin", "0.2").stdout)
+    assert min(plan["plan_robustness"]) >= 0.3 - 1e-6
+    long = tmp_path / "long.stl"
+    long.write_text(TINY_SPEC.replace("const T = 4", "const T = 90000"))
+    result = invoke("plan", long, "--env", "dubins", "--n", "1", "--planner", "milp")
+    assert result.exit_code == 2 and "above the limit of 200,000 rows" in result.stderr
+    assert "--max-rows" in result.stderr and "Traceback" not in result.output
 
 
 def test_the_default_recipe_and_any_planner_metadata_are_valid_recipes(trained):

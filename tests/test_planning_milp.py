@@ -31,33 +31,9 @@ QUICK = MilpConfig(time_limit_s=3.0)
 TOLERANCE = 1e-6
 
 
-def shrunk(spec: s.Spec, scale: float) -> s.Spec:
-    """The spec with every region's size times scale, written independently of the planner's
-    own shrink_regions so that a bug there shows up as a robustness mismatch."""
-
-    def region(r):
-        if isinstance(r, s.Box):
-            return dataclasses.replace(r, size=tuple(v * scale for v in r.size))
-        return dataclasses.replace(r, radius=r.radius * scale)
-
-    def walk(f):
-        if isinstance(f, s.InRegion):
-            return dataclasses.replace(f, region=region(f.region))
-        changes = {}
-        for fld in dataclasses.fields(f):
-            value = getattr(f, fld.name)
-            if isinstance(value, s.Formula):
-                changes[fld.name] = walk(value)
-            elif isinstance(value, tuple) and value and isinstance(value[0], s.Formula):
-                changes[fld.name] = tuple(walk(v) for v in value)
-        return dataclasses.replace(f, **changes)
-
-    return dataclasses.replace(spec, formula=walk(spec.formula),
-                               regions=tuple(region(r) for r in spec.regions))
-
-
-def exact_robustness(spec: s.Spec, scale: float, waypoints) -> float:
-    return float(compile_spec(shrunk(spec, scale)).robustness(np.asarray(waypoints, float)))
+def exact_robustness(spec: s.Spec, waypoints) -> float:
+    """The plan's robustness on the spec's own regions (mastl_cli.stl, rtamt's semantics)."""
+    return float(compile_spec(spec).robustness(np.asarray(waypoints, float)))
 
 
 def assert_follows_dynamics(solution, start, max_step: float):
@@ -93,16 +69,13 @@ def test_rho_is_the_exact_robustness_on_every_spec(path, spec_plans, x64):
         assert solution.status in ("optimal", "feasible at limit"), solution.status
         assert solution.waypoints.shape == (spec.plan.length + 1, 2)
         assert_follows_dynamics(solution, start, QUICK.max_step)
-        exact = exact_robustness(spec, QUICK.region_scale, solution.waypoints)
+        exact = exact_robustness(spec, solution.waypoints)
         assert abs(solution.rho - exact) <= TOLERANCE, (solution.rho, exact)
-        assert solution.rho >= QUICK.rho_min - TOLERANCE
+        # region scale 0.3 on unit boxes: a margin of 0.35 beyond rho_min
+        assert solution.rho >= QUICK.rho_min + 0.35 - TOLERANCE
         if solution.status == "optimal":
-            # every goal is reachable: the best rho is half the shrunk side of the unit boxes
-            assert solution.rho == pytest.approx(0.5 * 0.3, abs=1e-6)
-        # the spec's own regions (side 1, not 0.3): every box margin, so the robustness,
-        # grows by the 0.35 the half side grew; the planner must have used the shrunk boxes
-        unshrunk = exact_robustness(spec, 1.0, solution.waypoints)
-        assert unshrunk == pytest.approx(solution.rho + 0.35, abs=TOLERANCE)
+            # every goal is reachable: the best rho is half the side of the unit boxes
+            assert solution.rho == pytest.approx(0.5, abs=1e-6)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -114,7 +87,7 @@ HEADER = ("plan length = 4, interval = 1\n"
           "region F = box(center=(38, 2), size=2)\n"
           "region D = diamond(center=(2, 1), radius=0.5)\n"
           "region O = ball(center=(2, 2), radius=1)\n")
-EXACT = MilpConfig(region_scale=1.0, rho_min=-1e6, time_limit_s=5.0)
+EXACT = MilpConfig(margin=0.0, rho_min=-1e6, time_limit_s=5.0)
 
 
 def spec_of(formula: str) -> s.Spec:
@@ -143,7 +116,7 @@ def test_optimal_rho_on_known_cases(formula, start, best, x64):
     assert solution.status == "optimal"
     assert_follows_dynamics(solution, start, EXACT.max_step)
     assert solution.rho == pytest.approx(best, abs=1e-6)
-    assert solution.rho == pytest.approx(exact_robustness(spec, 1.0, solution.waypoints),
+    assert solution.rho == pytest.approx(exact_robustness(spec, solution.waypoints),
                                          abs=TOLERANCE)
 
 
@@ -176,9 +149,105 @@ def test_polish_makes_an_inexact_solution_exact(x64):
         x = result.x.copy()
         x[encoding.rho_column] += change
         polished = _polish(encoding, QUICK, rows_lower, rows_upper, x)
-        exact = exact_robustness(spec, QUICK.region_scale, polished[:2 * n].reshape(n, 2))
+        exact = exact_robustness(spec, polished[:2 * n].reshape(n, 2))
         assert polished[encoding.rho_column] == pytest.approx(exact, abs=1e-9)
-        assert polished[encoding.rho_column] == pytest.approx(0.15, abs=1e-6)
+        assert polished[encoding.rho_column] == pytest.approx(0.5, abs=1e-6)
+
+
+# ---------------------------------------------------------------------------------------------
+# Margins by polarity: the plan is robust by the margin on the spec's own regions
+# ---------------------------------------------------------------------------------------------
+AVOID_HEADER = ("plan length = 6, interval = 1\n"
+                "region A = box(center=(0.5, 0.5), size=1)\n"
+                "region B = box(center=(3.5, 3.5), size=1)\n"
+                "region M = box(center=(2, 2), size=2)\n"
+                "region K = box(center=(2, 2), size=0.6)\n"
+                "region Q = diamond(center=(3, 1), radius=0.8)\n")
+
+
+@pytest.mark.parametrize("formula", [
+    # at t = 3 in M but out of K, which sits inside M: shrinking K as well as M (the old
+    # region scaling) planned the waypoint inside the real K
+    "eventually[3, 3] (in(M) and not in(K))",
+    "eventually[0, 2] in(A) and eventually[4, 6] in(B) and always not in(K)",
+    "always not (x + y >= 7) and eventually[0, 6] in(B)",  # a negated linear predicate
+    "always (in(M) -> not in(K)) and eventually[2, 4] in(M)",  # `->`: its left is negated
+    "(not in(Q)) until[0, 5] in(Q)",
+    "not (eventually[0, 6] in(K)) and eventually[0, 6] not (y <= x - 1)",
+])
+@pytest.mark.parametrize("margin", [0.1, 0.2])
+def test_the_plan_is_robust_by_the_margin_on_the_true_regions(formula, margin, x64):
+    spec = parse_spec(AVOID_HEADER + f"spec = {formula}\n")
+    config = MilpConfig(margin=margin, rho_min=0.0, time_limit_s=5.0)
+    for start in ((0.2, 0.3), (3.9, 0.1), (2.1, 1.9)):
+        solution = solve_agent(spec, start, config)
+        assert solution.status == "optimal", (formula, start)
+        exact = exact_robustness(spec, solution.waypoints)
+        assert exact >= margin - TOLERANCE, (formula, start, exact)
+        assert solution.rho == pytest.approx(exact, abs=TOLERANCE)
+
+
+def test_a_margin_above_the_best_robustness_is_infeasible(x64):
+    spec = parse_spec(AVOID_HEADER + "spec = eventually[3, 3] (in(M) and not in(K))\n")
+    # the best: |d| = 0.65 from M's centre, 0.35 inside M and 0.35 outside K
+    assert solve_agent(spec, (1.0, 1.0), MilpConfig(margin=0.0, rho_min=-1.0)).rho == \
+        pytest.approx(0.35, abs=1e-6)
+    assert solve_agent(spec, (1.0, 1.0), MilpConfig(margin=0.34, rho_min=0.0)).status == \
+        "optimal"
+    assert solve_agent(spec, (1.0, 1.0), MilpConfig(margin=0.36, rho_min=0.0)).status == \
+        "infeasible"
+
+
+def test_the_region_scale_sets_the_margin_from_the_smallest_region():
+    from mastl_cli.planning.milp import planning_margin
+
+    spec = parse_spec(AVOID_HEADER + "spec = in(A) and not in(K)\n")
+    # K's half side 0.3 is the smallest extent: region scale 0.5 keeps half of it
+    assert planning_margin(spec, MilpConfig(region_scale=0.5)) == pytest.approx(0.15)
+    assert planning_margin(spec, MilpConfig(region_scale=1.0)) == 0.0
+    assert planning_margin(spec, MilpConfig(margin=0.4, region_scale=0.5)) == 0.4
+    assert encode_spec(spec, MilpConfig(region_scale=0.5)).margin == pytest.approx(0.15)
+
+
+@pytest.mark.parametrize("path", SPECS, ids=[p.stem for p in SPECS])
+def test_the_size_estimate_bounds_the_program_from_above(path):
+    from mastl_cli.planning.milp import milp_size
+
+    spec = load_spec(path)
+    size, encoding = milp_size(spec), encode_spec(spec, QUICK)
+    assert encoding.matrix.shape[0] <= size.rows <= 20 * encoding.matrix.shape[0]
+    assert int(encoding.integrality.sum()) <= size.binaries
+
+
+def test_the_size_estimate_bounds_random_programs_from_above():
+    from mastl_cli.planning.milp import milp_size
+
+    rng = np.random.default_rng(5)
+    for _ in range(40):
+        spec = random_spec(rng)
+        size, encoding = milp_size(spec), encode_spec(spec, EXACT)
+        if encoding.constant_robustness is None:
+            assert encoding.matrix.shape[0] <= size.rows, spec.source
+            assert int(encoding.integrality.sum()) <= size.binaries, spec.source
+
+
+def test_a_program_too_large_is_refused_before_it_is_built():
+    import time
+
+    from mastl_cli.planning.milp import MilpTooLarge
+
+    text = (SPEC_DIR / "seq.stl").read_text().replace("const T = 15", "const T = 99999")
+    spec = parse_spec(text, "long.stl")
+    began = time.perf_counter()
+    with pytest.raises(MilpTooLarge, match=r"long.stl would have about [\d,]+ rows and "
+                                           r"[\d,]+ binaries, above the limit of 200,000 rows"):
+        plan_milp(spec, np.zeros((1, 2)), MilpConfig())
+    assert time.perf_counter() - began < 2.0
+    # a raised limit builds it
+    short = parse_spec(text.replace("const T = 99999", "const T = 60"), "short.stl")
+    with pytest.raises(MilpTooLarge):
+        encode_spec(short, MilpConfig(max_rows=100))
+    assert encode_spec(short, MilpConfig(max_rows=10**6)).n_waypoints == 61
 
 
 # ---------------------------------------------------------------------------------------------
@@ -290,12 +359,12 @@ def test_rho_is_the_exact_robustness_on_random_formulas(x64):
     kinds = {"finite": 0, "+inf": 0, "-inf": 0}
     for case in range(60):
         spec = random_spec(rng)
-        scale = float(rng.choice([1.0, 0.5]))
+        margin = float(rng.choice([0.0, 0.25]))
         start = rng.uniform(0.0, 4.0, size=2)
-        best = MilpConfig(region_scale=scale, rho_min=-1e6, time_limit_s=5.0)
+        best = MilpConfig(margin=margin, rho_min=-1e6, time_limit_s=5.0)
         solution = solve_agent(spec, start, best)
-        label = f"case {case}: {spec.source}start {start.tolist()}, scale {scale}"
-        exact = exact_robustness(spec, scale, solution.waypoints)
+        label = f"case {case}: {spec.source}start {start.tolist()}, margin {margin}"
+        exact = exact_robustness(spec, solution.waypoints)
         if exact == -math.inf:
             kinds["-inf"] += 1
             assert solution.status == "infeasible", label
@@ -309,9 +378,12 @@ def test_rho_is_the_exact_robustness_on_random_formulas(x64):
         kinds["finite"] += 1
         assert abs(solution.rho - exact) <= TOLERANCE, f"{label}\n{solution.rho} vs {exact}"
         # asking for a little more than the best rho is infeasible, a little less is not
-        above = solve_agent(spec, start, dataclasses.replace(best, rho_min=solution.rho + 0.01))
+        # (the margin adds to rho_min)
+        above = solve_agent(spec, start, dataclasses.replace(
+            best, rho_min=solution.rho + 0.01 - margin))
         assert above.status == "infeasible", label
-        below = solve_agent(spec, start, dataclasses.replace(best, rho_min=solution.rho - 0.01))
+        below = solve_agent(spec, start, dataclasses.replace(
+            best, rho_min=solution.rho - 0.01 - margin))
         assert below.status == "optimal", label
         assert below.rho == pytest.approx(solution.rho, abs=1e-5), label
     print(f"\nrandom MILP formulas: {kinds}")
@@ -332,7 +404,7 @@ def test_plan_milp_solves_each_agent_from_its_own_start(x64):
     for start, waypoints, rho in zip(starts, plan.waypoints, plan.rho):
         solo = solve_agent(spec, start, QUICK)
         np.testing.assert_allclose(waypoints, solo.waypoints, atol=1e-9)
-        assert rho == pytest.approx(exact_robustness(spec, 0.3, waypoints), abs=TOLERANCE)
+        assert rho == pytest.approx(exact_robustness(spec, waypoints), abs=TOLERANCE)
     assert not np.allclose(plan.waypoints[0], plan.waypoints[1])
 
 
@@ -345,10 +417,10 @@ def test_plan_milp_shared_plans_once_from_the_first_named_region():
     assert plan.status == ("optimal",) * 4
     for waypoints in plan.waypoints[1:]:
         np.testing.assert_array_equal(waypoints, plan.waypoints[0])
-    # rho 0.15 (B's shrunk half side, D's shrunk radius) puts waypoints on the centres; from
+    # rho 0.5 (B's half side, D's radius) puts waypoints on the centres; from
     # B's centre (3, 3) the cheapest plan stays there, then goes to D's centre (2, 1): L1
     # length 3 (from D's centre, or from A's, it would be longer)
-    assert plan.rho[0] == pytest.approx(0.15, abs=1e-6)
+    assert plan.rho[0] == pytest.approx(0.5, abs=1e-6)
     path = np.vstack([(3.0, 3.0), plan.waypoints[0]])
     assert np.abs(np.diff(path, axis=0)).sum() == pytest.approx(3.0, abs=1e-6)
 
@@ -395,15 +467,14 @@ def to_stlpy(formula: s.Formula, negated: bool = False):
 def test_stlpy_robustness_agrees_on_the_shipped_specs(path, spec_plans, x64):
     pytest.importorskip("stlpy")
     spec, _, (solution, _) = spec_plans(path)
-    planned = shrunk(spec, QUICK.region_scale)
-    theirs = to_stlpy(planned.formula).robustness(solution.waypoints.T.copy(), 0)
+    theirs = to_stlpy(spec.formula).robustness(solution.waypoints.T.copy(), 0)
     theirs = float(np.asarray(theirs).reshape(-1)[0])
     assert theirs == pytest.approx(solution.rho, abs=TOLERANCE)
     # and on a trajectory that satisfies nothing in particular: the two semantics agree
     wander = np.random.default_rng(3).uniform(-1.0, 5.0, size=solution.waypoints.shape)
-    theirs = float(np.asarray(to_stlpy(planned.formula).robustness(wander.T.copy(), 0))
+    theirs = float(np.asarray(to_stlpy(spec.formula).robustness(wander.T.copy(), 0))
                    .reshape(-1)[0])
-    assert theirs == pytest.approx(float(compile_spec(planned).robustness(wander)), abs=1e-9)
+    assert theirs == pytest.approx(float(compile_spec(spec).robustness(wander)), abs=1e-9)
 
 
 def test_milp_solves_bound_what_plan_cell_solves():

@@ -7,7 +7,7 @@ from typing import List, Optional
 
 import typer
 
-from mastl_cli.cli.options import refine_option
+from mastl_cli.cli.options import max_rows_option, refine_option
 from mastl_cli.errors import MastlError
 
 SPECS_DIR = Path(__file__).resolve().parents[2] / "specs"
@@ -61,6 +61,7 @@ def eval_command(
              "checkpoints/planner)."),
     plots: bool = typer.Option(True, "--plots/--no-plots", help="Draw the bar charts."),
     refine: int = refine_option(),
+    max_rows: int = max_rows_option(),
 ):
     """Run every combination of spec, N and planner over the same seeds with the GCBF+
     controller (or --controller), write DIR/episodes.csv (a row per episode and planner) and
@@ -74,8 +75,10 @@ def eval_command(
     (the share of waypoints beyond the area grown by 0.5 m). Ctrl-C keeps the finished cells;
     --resume skips the rows already written.
     """
-    if seeds < 1 or obstacles < 0 or not time_limit > 0 or threads < 1 or refine < 0:
-        raise MastlError("--seeds and --threads must be >= 1, --obstacles and --refine >= 0 "
+    if seeds < 1 or obstacles < 0 or not time_limit > 0 or threads < 1 or refine < 0 \
+            or max_rows < 1:
+        raise MastlError("--seeds, --threads and --max-rows must be >= 1, --obstacles and "
+                         "--refine >= 0 "
                          "and --time-limit > 0")
     from mastl_cli.cli.interrupts import stop_on_signals
     from mastl_cli.cli.progress import progress_bar
@@ -150,7 +153,7 @@ def eval_command(
 
     params = planning_params(env, obstacles)
     milp_config = MilpConfig(time_limit_s=time_limit, threads=threads,
-                             area_size=params.area_size)
+                             area_size=params.area_size, max_rows=max_rows)
     solves = {planner: sum(milp_solves(planner, n, len(cell_seeds))
                            for (_, n, kind), cell_seeds in cells.items() if kind == planner)
               for planner in planners}

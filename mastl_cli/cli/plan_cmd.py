@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from mastl_cli.cli.options import refine_option
+from mastl_cli.cli.options import max_rows_option, refine_option
 from mastl_cli.errors import MastlError
 
 LEARNED = ("gnn-ode", "ode")
@@ -39,8 +39,16 @@ def plan_command(
     threads: int = typer.Option(1, "--threads", metavar="T", help="MILP: solver threads."),
     region_scale: float = typer.Option(
         0.3, "--region-scale", metavar="F",
-        help="MILP: plan with every region's size times F (the paper's code: 0.3), so "
-             "waypoints lie well inside the regions."),
+        help="MILP: plan as if the smallest region were F times its size (the paper's code: "
+             "0.3), i.e. with a margin of (1 - F) times its half side or radius; see "
+             "--margin."),
+    margin: Optional[float] = typer.Option(
+        None, "--margin", metavar="M",
+        help="MILP: the robustness the plan must have beyond 0.1 on the spec's own regions "
+             "(overrides --region-scale): regions the spec asks to be in are entered by at "
+             "least M, regions it asks to avoid are kept M away, linear predicates hold by "
+             "M."),
+    max_rows: int = max_rows_option(),
     refine: int = refine_option(),
 ):
     """Plan waypoints for N agents from the episode's random starts and print the plan JSON
@@ -61,8 +69,10 @@ def plan_command(
             or refine < 0:
         raise MastlError("--n, --repeats and --threads must be >= 1, --obstacles and --refine "
                          ">= 0 and --area > 0")
-    if not time_limit > 0 or not 0 < region_scale <= 1:
-        raise MastlError("--time-limit must be > 0 and --region-scale in (0, 1]")
+    if not time_limit > 0 or not 0 < region_scale <= 1 or max_rows < 1 or \
+            (margin is not None and not margin >= 0):
+        raise MastlError("--time-limit must be > 0, --region-scale in (0, 1], --margin >= 0 "
+                         "and --max-rows >= 1")
     if planner not in LEARNED + MILP:
         raise MastlError(f"unknown planner '{planner}'; choose one of "
                          f"{', '.join(LEARNED + MILP)}")
@@ -88,7 +98,8 @@ def plan_command(
         from mastl_cli.planning.milp import MilpConfig, plan_milp, plan_milp_shared
 
         config = MilpConfig(time_limit_s=time_limit, threads=threads,
-                            region_scale=region_scale, area_size=area)
+                            region_scale=region_scale, margin=margin, area_size=area,
+                            max_rows=max_rows)
         solved = (plan_milp_shared(spec, n_agents, config) if planner == "milp-shared" else
                   plan_milp(spec, np.asarray(episode.agents[:, :2], np.float64), config))
         waypoints, seconds, status = solved.waypoints, solved.planning_time_s, solved.status

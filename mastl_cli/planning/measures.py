@@ -29,7 +29,7 @@ class PlanMeasures(NamedTuple):
 
 def plan_measures(spec: Spec, waypoints, area_size: float) -> PlanMeasures:
     """Measures of waypoints [..., N, T+1, 2] (spec time t = waypoint t) on the spec's own
-    regions (a MILP that planned in shrunken regions is scored on the real ones)."""
+    regions (a MILP plans with a margin on them; this is the margin it got)."""
     waypoints = np.asarray(waypoints, np.float32)
     robustness = np.asarray(jax.jit(compile_spec(spec).robustness)(waypoints), np.float64)
     steps = np.diff(waypoints.astype(np.float64), axis=-2)

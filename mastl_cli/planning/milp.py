@@ -24,8 +24,14 @@ binary with four rows), one inside a max node (a negated box, say) gets its own 
 Other z stay continuous in [0, 1]: a positive z forces some child to be positive, down to
 binaries that must then be 1, so rho is at most the robustness and at best equal to it.
 Identical subformulas at the same time step share their variables. The objective is
--rho + control_weight * sum_t |u_t|_1, with rho >= rho_min. Quadratic costs are not MILP
-(the paper's code used sum u'u with Gurobi); the L1 cost keeps the plan from wandering.
+-rho + control_weight * sum_t |u_t|_1, with rho >= rho_min + margin. Quadratic costs are not
+MILP (the paper's code used sum u'u with Gurobi); the L1 cost keeps the plan from wandering.
+
+The margin is what makes the followed plan satisfy the spec: robustness is signed by polarity,
+so rho >= margin on the spec's own regions puts a waypoint at least the margin inside a
+region the formula must be in, at least the margin outside one it must avoid, and past a
+linear predicate's line by the margin on the side the formula needs. (The paper's code shrank
+every region instead, avoided ones too, which plans through the real obstacle.)
 
 Windows are cut at the end of the plan as in mastl_cli.stl (rtamt's discrete-time semantics).
 An empty window, `true` and `false` make a robustness +inf or -inf; these never depend on the
@@ -92,22 +98,31 @@ class MilpConfig:
         while w < 1 / (4 (T + 1)) (0.008 for T = 30), so where moving waypoints d towards
         the goals' centres gains d of robustness (boxes and diamonds) no plan gives up
         robustness for a cheaper path.
-    region_scale: every box side and diamond radius is multiplied by this for planning (the
-        paper's code plans with regions shrunk to 0.3 of their size, so that the agents, which
-        only track the waypoints, still end up inside); 1.0 plans with the spec's regions.
+    margin: the robustness a plan must have beyond rho_min on the spec's own regions, so that
+        agents, which only track the waypoints, still satisfy the spec. Robustness carries
+        the polarity: a region the formula must be in is entered by at least the margin, one
+        it must stay out of is kept at least the margin away, and a linear predicate holds by
+        the margin in whichever direction the formula needs. None: derived from region_scale.
+    region_scale: with margin None, plan as if the smallest region were scaled by this
+        (centre kept): the margin is (1 - region_scale) times its half side (or radius). The
+        paper's code plans with its unit boxes at 0.3 of their size: margin 0.35.
     time_limit_s: HiGHS's time limit for one agent's MILP.
     threads: HiGHS's thread count. HiGHS sizes one thread pool per process, at its first
         solve, and refuses a later solve that asks for another size: so does solve_agent.
     area_size: starts lie in [0, area_size]^2; the big-M constants are derived from it.
+    max_rows: refuse (MilpTooLarge) a program estimated above this many constraint rows
+        (milp_size) before building it: building and solving it would take minutes to hours.
     """
 
     max_step: float = 20.0
     rho_min: float = 0.1
     control_weight: float = 1e-3
+    margin: float | None = None
     region_scale: float = 0.3
     time_limit_s: float = 10.0
     threads: int = 1
     area_size: float = 4.0
+    max_rows: int = 200_000
 
     def same_program(self, other: MilpConfig) -> bool:
         """Whether both configs build the same MILP (they may differ in solver settings)."""
@@ -116,31 +131,123 @@ class MilpConfig:
                                                                                **solver_only)
 
 
-def shrink_regions(spec: s.Spec, scale: float) -> s.Spec:
-    """The spec with every box side and every radius multiplied by scale (centres kept)."""
-    if scale == 1.0:
-        return spec
+def planning_margin(spec: s.Spec, config: MilpConfig) -> float:
+    """The robustness beyond rho_min that the plan must have on the spec's regions."""
+    if config.margin is not None:
+        return config.margin
+    extents = [min(r.size) / 2 if isinstance(r, s.Box) else r.radius for r in spec.regions]
+    return (1.0 - config.region_scale) * min(extents) if extents else 0.0
 
-    def region(r: s.Region) -> s.Region:
-        if isinstance(r, s.Box):
-            return dataclasses.replace(r, size=(r.size[0] * scale, r.size[1] * scale))
-        return dataclasses.replace(r, radius=r.radius * scale)
 
-    def formula(f: s.Formula) -> s.Formula:
+class MilpTooLarge(MilpError):
+    """The program would be too large to build and solve in reasonable time."""
+
+
+@dataclass(frozen=True)
+class MilpSize:
+    """An upper estimate of a spec's program, found without building it (milp_size)."""
+
+    rows: int
+    binaries: int
+
+
+def milp_size(spec: s.Spec) -> MilpSize:
+    """Rows and binaries of the spec's program, from the times each subformula is read.
+
+    The program has a row per (min node, child), flattened: a min node absorbs the children
+    of the min nodes below it, so a reference to a subformula costs up to the number of leaf
+    pieces reachable from it through min nodes (_min_closure), and a row for each max node.
+    Summing that over every reference at every time the parent is read, with shared
+    subformulas counted at each reference and windows uncut, bounds the program from above
+    at O(formula size x T) cost: a plan length of 10^5 is refused in milliseconds where
+    building its program would take minutes. Binaries: at most one per node and read time,
+    and one per leaf piece.
+    """
+    n = spec.plan.length + 1
+    rows = binaries = 0
+    closure = lambda f, negated: _min_closure(f, negated, n)
+
+    def spans(times, lower: int, upper: int | None):
+        starts = times + lower
+        ends = np.full_like(times, n - 1) if upper is None else np.minimum(times + upper, n - 1)
+        keep = starts <= ends
+        return starts[keep], ends[keep]
+
+    def union(starts, ends):
+        cover = np.zeros(n + 1, np.int64)
+        np.add.at(cover, starts, 1)
+        np.add.at(cover, ends + 1, -1)
+        return np.flatnonzero(np.cumsum(cover)[:n] > 0)
+
+    def visit(f: s.Formula, times, negated: bool) -> None:
+        nonlocal rows, binaries
+        if times.size == 0:
+            return
+        binaries += times.size
         match f:
-            case s.InRegion(region=r):
-                return dataclasses.replace(f, region=region(r))
-            case s.Not(operand=operand) | s.Eventually(operand=operand) | \
-                    s.Always(operand=operand):
-                return dataclasses.replace(f, operand=formula(operand))
-            case s.And(operands=operands) | s.Or(operands=operands):
-                return dataclasses.replace(f, operands=tuple(formula(op) for op in operands))
-            case s.Implies(left=left, right=right) | s.Until(left=left, right=right):
-                return dataclasses.replace(f, left=formula(left), right=formula(right))
-        return f
+            case s.InRegion() | s.Comparison():
+                # in a max node a leaf is a child of its own: a row each, and the max node
+                # over a negated region's 4 pieces
+                binaries += 4 * times.size
+                rows += (5 if negated and isinstance(f, s.InRegion) else 1) * times.size
+            case s.Not(operand=operand):
+                visit(operand, times, not negated)
+            case s.And(operands=children) | s.Or(operands=children):
+                rows += times.size * (1 + sum(closure(c, negated) for c in children))
+                for child in children:
+                    visit(child, times, negated)
+            case s.Implies(left=left, right=right):
+                rows += times.size * (1 + closure(left, not negated) + closure(right, negated))
+                visit(left, times, not negated)
+                visit(right, times, negated)
+            case s.Eventually(lower=lower, upper=upper, operand=operand) | \
+                    s.Always(lower=lower, upper=upper, operand=operand):
+                starts, ends = spans(times, lower, upper)
+                rows += times.size + int(np.sum(ends - starts + 1)) * closure(operand, negated)
+                visit(operand, union(starts, ends), negated)
+            case s.Until(lower=lower, upper=upper, left=left, right=right):
+                starts, ends = spans(times, lower, upper)
+                # at t, for each u in [t + lower, last]: a node over right at u and left on
+                # [t, u), so sum over k = u - t in [lower, last - t] of 1 + right + k left
+                first, last = float(lower), (ends - starts + lower).astype(np.float64)
+                count = last - first + 1
+                steps = (last * (last + 1) - first * (first - 1)) / 2
+                rows += times.size + int(np.sum(
+                    count * (1 + closure(right, negated)) + steps * closure(left, negated)))
+                binaries += int(np.sum(count))
+                visit(right, union(starts, ends), negated)
+                begins = starts - lower
+                held = begins <= ends - 1
+                visit(left, union(begins[held], ends[held] - 1), negated)
 
-    return dataclasses.replace(spec, formula=formula(spec.formula),
-                               regions=tuple(region(r) for r in spec.regions))
+    visit(spec.formula, np.zeros(1, np.int64), False)
+    root = 1 + closure(spec.formula, False)
+    return MilpSize(rows + root + 2 * n, binaries)  # + the root and the dynamics
+
+
+def _min_closure(f: s.Formula, negated: bool, n: int) -> int:
+    """How many children a min node gains from one reference to f (read with `negated`), its
+    min nodes flattened into it; a max node (or leaf) is one child. Windows at most n long."""
+    closure = lambda g, neg: _min_closure(g, neg, n)
+    width = lambda lower, upper: n if upper is None else min(upper - lower + 1, n)
+    match f:
+        case s.InRegion():
+            return 1 if negated else 4  # a negated region is a max over its pieces
+        case s.Not(operand=operand):
+            return closure(operand, not negated)
+        case s.And(operands=children) if not negated:
+            return sum(closure(c, negated) for c in children)
+        case s.Or(operands=children) if negated:
+            return sum(closure(c, negated) for c in children)
+        case s.Implies(left=left, right=right) if negated:
+            return closure(left, False) + closure(right, True)
+        case s.Always(lower=lower, upper=upper, operand=operand) if not negated:
+            return width(lower, upper) * closure(operand, negated)
+        case s.Eventually(lower=lower, upper=upper, operand=operand) if negated:
+            return width(lower, upper) * closure(operand, negated)
+        case s.Until(lower=lower, upper=upper) if negated:
+            return width(lower, upper)
+    return 1  # a max node, a comparison or a constant
 
 
 def first_region(formula: s.Formula) -> s.Region | None:
@@ -302,7 +409,8 @@ class MilpEncoding:
     is solved then) and None otherwise.
     """
 
-    spec: s.Spec  # the spec as planned, regions shrunk
+    spec: s.Spec
+    margin: float  # planning_margin: rho >= rho_min + margin
     config: MilpConfig
     start_low: np.ndarray  # [2]: the box the starts lie in
     start_high: np.ndarray
@@ -356,7 +464,8 @@ class _Rows:
 
 def encode_spec(spec: s.Spec, config: MilpConfig = MilpConfig(),
                 start_box: tuple | None = None) -> MilpEncoding:
-    """The spec's MILP (regions shrunk by config.region_scale); MilpUnsupported for balls.
+    """The spec's MILP, rho >= rho_min + planning_margin on the spec's own regions;
+    MilpUnsupported for balls, MilpTooLarge above config.max_rows (milp_size).
 
     start_box ((x_min, y_min), (x_max, y_max)) holds every start it will be solved from; by
     default the area [0, area_size]^2. The big-M constants are derived from it.
@@ -364,9 +473,15 @@ def encode_spec(spec: s.Spec, config: MilpConfig = MilpConfig(),
     if start_box is None:
         start_box = ((0.0, 0.0), (config.area_size, config.area_size))
     start_low, start_high = (np.asarray(corner, dtype=float).reshape(2) for corner in start_box)
-    planned = shrink_regions(spec, config.region_scale)
-    n = planned.plan.length + 1
-    root = _TreeBuilder(n).term(planned.formula, 0, False)
+    size = milp_size(spec)
+    if size.rows > config.max_rows:
+        raise MilpTooLarge(
+            f"the MILP for {spec.filename} would have about {size.rows:,} rows and "
+            f"{size.binaries:,} binaries, above the limit of {config.max_rows:,} rows; shorten "
+            f"the plan (plan length T = {spec.plan.length}) or raise the limit (--max-rows)")
+    margin = planning_margin(spec, config)
+    n = spec.plan.length + 1
+    root = _TreeBuilder(n).term(spec.formula, 0, False)
     constant = root if isinstance(root, float) else None
     if constant is None:
         root = _Node(False, (root,))  # the root min node, satisfied (z = 1) with margin rho
@@ -423,7 +538,7 @@ def encode_spec(spec: s.Spec, config: MilpConfig = MilpConfig(),
     first_leaf_binary = first_node + len(node_list)
     leaf_binary_column = {leaf: first_leaf_binary + k for k, leaf in enumerate(max_leaves)}
     n_columns = first_leaf_binary + len(max_leaves)
-    column_lower = np.concatenate([low.ravel(), np.zeros(4 * n), [config.rho_min],
+    column_lower = np.concatenate([low.ravel(), np.zeros(4 * n), [config.rho_min + margin],
                                    np.zeros(n_columns - first_node)])
     column_upper = np.concatenate([high.ravel(), np.full(4 * n, config.max_step), [rho_upper],
                                    np.ones(n_columns - first_node)])
@@ -477,7 +592,7 @@ def encode_spec(spec: s.Spec, config: MilpConfig = MilpConfig(),
     binary_refs = tuple(("node", int(c - first_node)) if c < first_leaf_binary
                         else ("leaf", max_leaves[c - first_leaf_binary]) for c in binary_columns)
     return MilpEncoding(
-        spec=planned, config=config, start_low=start_low, start_high=start_high,
+        spec=spec, margin=margin, config=config, start_low=start_low, start_high=start_high,
         constant_robustness=constant, cost=cost, matrix=rows.matrix(n_columns),
         row_lower=np.array(rows.lower), row_upper=np.array(rows.upper),
         column_lower=column_lower, column_upper=column_upper, integrality=integrality,
@@ -591,7 +706,7 @@ def solve_agent(problem: MilpEncoding | s.Spec, start_xy, config: MilpConfig | N
     began = time.perf_counter()
     if encoding.constant_robustness is not None:
         # every plan has this robustness: the cheapest one stays put
-        feasible = encoding.constant_robustness >= config.rho_min
+        feasible = encoding.constant_robustness >= config.rho_min + encoding.margin
         return AgentSolution(np.tile(start, (n, 1)), OPTIMAL if feasible else INFEASIBLE,
                              encoding.constant_robustness, time.perf_counter() - began)
     row_lower, row_upper = encoding.row_lower.copy(), encoding.row_upper.copy()
@@ -624,7 +739,7 @@ class MilpPlan:
 
     waypoints: np.ndarray  # [N, T+1, 2]
     status: tuple[str, ...]  # per agent
-    rho: tuple[float, ...]  # per agent, over the regions as planned (shrunk)
+    rho: tuple[float, ...]  # per agent: its plan's robustness on the spec's regions
     solve_times_s: tuple[float, ...]
     planning_time_s: float
     encode_time_s: float
