@@ -208,7 +208,8 @@ def test_plan_refine_is_recorded_timed_and_never_lowers_robustness(trained):
     spec, _, planner = trained
     common = ("plan", spec, "--env", "si", "--n", "4", "--seed", "2", "--checkpoint", planner,
               "--repeats", "1")
-    plain = json.loads(invoke(*common).stdout)
+    plain = json.loads(invoke(*common, "--refine", "0").stdout)
+    assert json.loads(invoke(*common).stdout)["refine"] == 50  # the default
     refined = invoke(*common, "--refine", "20")
     assert refined.exit_code == 0, refined.output
     refined = json.loads(refined.stdout)

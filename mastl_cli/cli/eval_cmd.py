@@ -7,7 +7,7 @@ from typing import List, Optional
 
 import typer
 
-from mastl_cli.cli.options import max_rows_option, refine_option
+from mastl_cli.cli.options import max_rows_option, refine_option, refine_steps
 from mastl_cli.errors import MastlError
 
 SPECS_DIR = Path(__file__).resolve().parents[2] / "specs"
@@ -60,7 +60,7 @@ def eval_command(
         help="Learned planners from DIR/SPEC/ENV/PLANNER (default: the shipped "
              "checkpoints/planner)."),
     plots: bool = typer.Option(True, "--plots/--no-plots", help="Draw the bar charts."),
-    refine: int = refine_option(),
+    refine: Optional[int] = refine_option(),
     max_rows: int = max_rows_option(),
 ):
     """Run every combination of spec, N and planner over the same seeds with the GCBF+
@@ -75,7 +75,7 @@ def eval_command(
     (the share of waypoints beyond the area grown by 0.5 m). Ctrl-C keeps the finished cells;
     --resume skips the rows already written.
     """
-    if seeds < 1 or obstacles < 0 or not time_limit > 0 or threads < 1 or refine < 0 \
+    if seeds < 1 or obstacles < 0 or not time_limit > 0 or threads < 1 or (refine or 0) < 0 \
             or max_rows < 1:
         raise MastlError("--seeds, --threads and --max-rows must be >= 1, --obstacles and "
                          "--refine >= 0 "
@@ -99,7 +99,6 @@ def eval_command(
     from mastl_cli.planning.episodes import planning_params
     from mastl_cli.planning.evaluate import (
         ALL_PLANNERS,
-        LEARNED_PLANNERS,
         evaluate_cell,
         milp_solves,
         spec_name,
@@ -133,7 +132,7 @@ def eval_command(
     rows = read_episodes(episodes_path) if resume and episodes_path.exists() else []
     def settings(planner: str) -> str:
         return run_settings(obstacles, controller_kind, finished_agents,
-                            refine if planner in LEARNED_PLANNERS else 0)
+                            refine_steps(refine, planner))
 
     for row in rows:
         if row.settings != settings(row.planner):
@@ -168,8 +167,8 @@ def eval_command(
                           else planner_root / names[i] / env.name / planner)
             scores = evaluate_cell(specs[i], env, params, planner, n, cell_seeds, controller,
                                    weights, checkpoint=checkpoint, milp_config=milp_config,
-                                   follow=follow, refine=refine)
-            refined = refine if planner in LEARNED_PLANNERS else 0
+                                   follow=follow, refine=refine_steps(refine, planner))
+            refined = refine_steps(refine, planner)
             rows += [EpisodeRow(names[i], env.name, n, s.seed, planner, s.planning_time_s,
                                 s.finish_rate, s.safety_rate, s.success_rate, s.ttr,
                                 obstacles, controller_kind, finished_agents,

@@ -6,13 +6,25 @@ import typer
 
 
 def refine_option():
-    """--refine STEPS of `mastl plan` and `mastl eval` (mastl_cli.planning.refine)."""
+    """--refine STEPS of `mastl plan` and `mastl eval` (mastl_cli.planning.refine); None when
+    not given: resolve it with refine_steps."""
     return typer.Option(
-        0, "--refine", metavar="STEPS",
-        help="Learned planners: refine the network's plan by STEPS Adam steps on all agents' "
-             "waypoints jointly, on the planner's training loss without the controller "
-             "rollout; an agent keeps the network's waypoints unless refining raised their "
-             "exact robustness. planning_time_s includes it. 0: off.")
+        None, "--refine", metavar="STEPS",
+        help="Learned planners: refine the network's plan by at most STEPS Adam steps on all "
+             "agents' waypoints jointly, on the planner's training loss without the "
+             "controller rollout, stopping once every agent's waypoints are robust by the "
+             "recipe's target; an agent keeps the network's waypoints unless refining raised "
+             "their exact robustness. planning_time_s includes it. Default 50; 0: off.")
+
+
+def refine_steps(refine: int | None, planner: str) -> int:
+    """The refinement steps for this planner: 0 for the MILP, the default where not given."""
+    from mastl_cli.planning.planner import PLANNERS
+    from mastl_cli.planning.refine import DEFAULT_REFINE_STEPS
+
+    if planner not in PLANNERS:
+        return 0
+    return DEFAULT_REFINE_STEPS if refine is None else refine
 
 
 def max_rows_option():

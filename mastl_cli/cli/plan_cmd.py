@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from mastl_cli.cli.options import max_rows_option, refine_option
+from mastl_cli.cli.options import max_rows_option, refine_option, refine_steps
 from mastl_cli.errors import MastlError
 
 LEARNED = ("gnn-ode", "ode")
@@ -49,7 +49,7 @@ def plan_command(
              "least M, regions it asks to avoid are kept M away, linear predicates hold by "
              "M."),
     max_rows: int = max_rows_option(),
-    refine: int = refine_option(),
+    refine: Optional[int] = refine_option(),
 ):
     """Plan waypoints for N agents from the episode's random starts and print the plan JSON
     (or write it with -o).
@@ -66,7 +66,7 @@ def plan_command(
     from mastl_cli.cli.outputs import check_writable
 
     if n_agents < 1 or repeats < 1 or obstacles < 0 or not area > 0 or threads < 1 \
-            or refine < 0:
+            or (refine or 0) < 0:
         raise MastlError("--n, --repeats and --threads must be >= 1, --obstacles and --refine "
                          ">= 0 and --area > 0")
     if not time_limit > 0 or not 0 < region_scale <= 1 or max_rows < 1 or \
@@ -78,6 +78,7 @@ def plan_command(
                          f"{', '.join(LEARNED + MILP)}")
     if (checkpoint is not None or refine) and planner in MILP:
         raise MastlError("--checkpoint and --refine are for the learned planners, not the MILP")
+    refine = refine_steps(refine, planner)
     if output is not None:
         check_writable(output)
 
