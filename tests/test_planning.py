@@ -422,12 +422,6 @@ def test_refinement_raises_robustness_keeps_the_better_plan_and_vmaps(spec):
     assert int(refine_waypoints(centred, start, context, config, 60).steps) == 0
     assert 0 < int(taken[1]) < 60
     assert float(jnp.min(compiled.robustness(refined[1]))) >= config.robustness_target
-    # clipped into the workspace ([-0.5, 4]^2 here) where the spec does not need them out
-    astray = centred.at[1, 4].set(jnp.asarray([9.0, -3.0]))
-    kept = refine_waypoints(astray, start, context, config, 60)
-    assert int(kept.steps) == 0
-    np.testing.assert_array_equal(kept.waypoints[1, 4], [4.0, -0.5])
-    np.testing.assert_array_equal(kept.waypoints[0], astray[0])
     unreachable = dataclasses.replace(config, robustness_target=0.6)  # above a box's 0.5
     assert int(refine_waypoints(plans[1], start, context, unreachable, 60).steps) == 60
 

@@ -36,9 +36,9 @@ def refine_waypoints(waypoints: Array, start: EnvState, context: LossContext, co
     weights (a PlannerTrainConfig). It stops early once every agent's best waypoints are
     robust by config.robustness_target (exact robustness; 0 without a target): the STL term's
     hinge stops pushing there, and most plans of a trained planner get there in a few steps.
-    Last, each agent's waypoints are clipped to the workspace (context.workspace) unless that
-    makes them less robust than the target and than before. steps = 0 returns the waypoints
-    unchanged."""
+    Waypoints are not clipped into the workspace: where a plan spreads its agents beyond it,
+    clipping piles them on its edge (bench/notes/2026-12-17-refine-default.md). steps = 0
+    returns the waypoints unchanged."""
     if steps == 0:
         return Refinement(waypoints, jnp.zeros((), jnp.int32))
     optimizer = optax.adam(learning_rate)
@@ -67,13 +67,8 @@ def refine_waypoints(waypoints: Array, start: EnvState, context: LossContext, co
 
     initial = (jnp.zeros((), jnp.int32), waypoints, optimizer.init(waypoints), waypoints,
                exact(waypoints))
-    done, _, _, best, best_robustness = jax.lax.while_loop(unfinished, step, initial)
-    # the workspace term is soft: waypoints the spec does not read drift out a little, and
-    # the robots would drive there; clip them in wherever that keeps the agent robust
-    low, high = (jnp.asarray(corner, waypoints.dtype) for corner in context.workspace)
-    inside = jnp.clip(best, low, high)
-    keep = exact(inside) >= jnp.minimum(best_robustness, enough)
-    return Refinement(jnp.where(keep[:, None, None], inside, best), done)
+    done, _, _, best, _ = jax.lax.while_loop(unfinished, step, initial)
+    return Refinement(best, done)
 
 
 __all__ = ["DEFAULT_REFINE_STEPS", "REFINE_LEARNING_RATE", "Refinement", "refine_waypoints"]
