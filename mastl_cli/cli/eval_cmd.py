@@ -165,10 +165,10 @@ def eval_command(
                 break
             checkpoint = (None if planner_root is None
                           else planner_root / names[i] / env.name / planner)
+            refined = refine_steps(refine, planner)
             scores = evaluate_cell(specs[i], env, params, planner, n, cell_seeds, controller,
                                    weights, checkpoint=checkpoint, milp_config=milp_config,
-                                   follow=follow, refine=refine_steps(refine, planner))
-            refined = refine_steps(refine, planner)
+                                   follow=follow, refine=refined)
             rows += [EpisodeRow(names[i], env.name, n, s.seed, planner, s.planning_time_s,
                                 s.finish_rate, s.safety_rate, s.success_rate, s.ttr,
                                 obstacles, controller_kind, finished_agents,
