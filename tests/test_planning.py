@@ -48,9 +48,11 @@ def test_plan_shapes_for_any_number_of_agents(kind, env_name):
     params = planning_params(env)
     config = PlannerConfig(kind=kind, gnn=TINY)
     weights = init_planner(jax.random.PRNGKey(0), env, config)
+    # jitted as the CLI calls it: one compilation per agent count, not one per eager op
+    plan_fn = jax.jit(plan_waypoints, static_argnums=(2, 3, 4, 5))
     for n_agents in (1, 8, 33):
         state = planning_episode(env, params, n_agents, seed=3)
-        plan = plan_waypoints(weights, state, env, params, config, length=6)
+        plan = plan_fn(weights, state, env, params, config, 6)
         assert plan.shape == (n_agents, 7, 2) and bool(jnp.all(jnp.isfinite(plan)))
     if kind == "ode":  # the ablation starts where the agent is
         np.testing.assert_array_equal(plan[:, 0], state.agents[:, :2])
