@@ -36,7 +36,6 @@ from mastl_cli.io.eval_csv import (
 )
 from mastl_cli.io.eval_plots import PLOT_METRICS, plot_summary
 from mastl_cli.io.paper_tables import (
-    PAPER_NOT_REPRODUCED,
     TABLE_PRECEDENCE,
     PaperValue,
     load_paper_results,
@@ -158,7 +157,6 @@ def test_every_rebuttal_cell_is_present_and_wins():
                 assert key not in paper  # printed as '-': no CE run succeeded
             else:
                 assert paper[key].table == table, key
-    assert PAPER_NOT_REPRODUCED == ("ce",)
 
 
 def test_other_tables_stay_readable_by_label():

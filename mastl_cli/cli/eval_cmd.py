@@ -27,7 +27,8 @@ def eval_command(
         None, "--n", metavar="N", help="Team sizes (repeat; default 8, 16, 32)."),
     planners: Optional[List[str]] = typer.Option(
         None, "--planner", metavar="KIND",
-        help="Planners (repeat; default gnn-ode, ode, milp, milp-shared)."),
+        help="Planners (repeat; default gnn-ode, ode, milp, milp-shared; also ce, the "
+             "paper's centralized counterexample-guided planner)."),
     seeds: int = typer.Option(30, "--seeds", metavar="S", help="Episodes per cell: seeds "
                                                                "0..S-1, the same for every "
                                                                "planner."),
@@ -69,11 +70,11 @@ def eval_command(
     published numbers, and draw bar charts with error bars.
 
     Planning time: learned planners warm (block_until_ready), the MILP as the sum of its
-    cold per-agent solves. Each episode also records its plans before any robot moves:
-    plan_satisfied_rate (the share of agents whose waypoints satisfy the spec, exact
-    robustness > 0), plan_length_m (the agents' mean waypoint path length) and outside_rate
-    (the share of waypoints beyond the area grown by 0.5 m). Ctrl-C keeps the finished cells;
-    --resume skips the rows already written.
+    cold per-agent solves, ce one warm run per episode. Each episode also records its plans
+    before any robot moves: plan_satisfied_rate (the share of agents whose waypoints satisfy
+    the spec, exact robustness > 0), plan_length_m (the agents' mean waypoint path length)
+    and outside_rate (the share of waypoints beyond the area grown by 0.5 m). Ctrl-C keeps
+    the finished cells; --resume skips the rows already written.
     """
     if seeds < 1 or obstacles < 0 or not time_limit > 0 or threads < 1 or (refine or 0) < 0 \
             or max_rows < 1:
@@ -242,7 +243,7 @@ def _report(summaries, specs, out: Path, plots: bool) -> None:
 
     from mastl_cli.cli.render import stdout_console
     from mastl_cli.dsl import load_spec
-    from mastl_cli.io.paper_tables import PAPER_NOT_REPRODUCED, load_paper_results
+    from mastl_cli.io.paper_tables import load_paper_results
     from mastl_cli.planning.evaluate import spec_name
 
     paper = load_paper_results()
@@ -255,8 +256,7 @@ def _report(summaries, specs, out: Path, plots: bool) -> None:
     console = stdout_console()
     planners = list(dict.fromkeys(s.planner for s in summaries))
     for metric, title in METRICS:
-        table = Table(title=f"{title}: ours / paper (paper's CE column: "
-                            f"{', '.join(PAPER_NOT_REPRODUCED)} not reproduced)")
+        table = Table(title=f"{title}: ours / paper")
         table.add_column("env")
         table.add_column("spec")
         table.add_column("N", justify="right")

@@ -18,7 +18,8 @@ def refine_option():
 
 
 def refine_steps(refine: int | None, planner: str) -> int:
-    """The refinement steps for this planner: 0 for the MILP, the default where not given."""
+    """The refinement steps for this planner: 0 for all but the learned ones, the default
+    where not given."""
     from mastl_cli.planning.planner import PLANNERS
     from mastl_cli.planning.refine import DEFAULT_REFINE_STEPS
 

@@ -12,6 +12,7 @@ from mastl_cli.errors import MastlError
 
 LEARNED = ("gnn-ode", "ode")
 MILP = ("milp", "milp-shared")
+CE = "ce"
 
 
 def plan_command(
@@ -22,7 +23,7 @@ def plan_command(
                              help="Episode seed: the same seed gives the same starts for "
                                   "every planner."),
     planner: str = typer.Option("gnn-ode", "--planner", metavar="KIND",
-                                help="gnn-ode, ode (learned), milp or milp-shared."),
+                                help="gnn-ode, ode (learned), milp, milp-shared or ce."),
     checkpoint: Optional[Path] = typer.Option(
         None, "--checkpoint", metavar="DIR",
         help="Planner checkpoint (default: the one shipped for the spec's stem and ENV)."),
@@ -57,7 +58,11 @@ def plan_command(
     planning_time_s is the warm mean over --repeats runs (block_until_ready) for the learned
     planners, and the sum of the cold per-agent solves for milp (one MILP per agent from its
     own start, STLPY) and milp-shared (one plan from the first region's centre for all agents,
-    STLPY(S)); agent_status then holds each solve's status ("ok" for a learned plan).
+    STLPY(S)); agent_status then holds each solve's status ("ok" for a learned plan). ce is
+    the paper's centralized counterexample-guided planner (Dawson and Fan 2022: every agent's
+    waypoints optimised on the smooth robustness, robust to start offsets, no collision
+    terms); its time is one warm run, and agent_status is "ok", or "counterexample" where its
+    adversary still found a start that breaks the spec.
     plan_robustness is each agent's exact robustness on the spec's own regions and
     plan_length_m its waypoint path length; stderr shows plan_satisfied_rate (the share with
     robustness > 0) and outside_rate (the share of waypoints beyond the area grown by 0.5 m).
@@ -73,11 +78,12 @@ def plan_command(
             (margin is not None and not margin >= 0):
         raise MastlError("--time-limit must be > 0, --region-scale in (0, 1], --margin >= 0 "
                          "and --max-rows >= 1")
-    if planner not in LEARNED + MILP:
+    if planner not in LEARNED + MILP + (CE,):
         raise MastlError(f"unknown planner '{planner}'; choose one of "
-                         f"{', '.join(LEARNED + MILP)}")
-    if (checkpoint is not None or refine) and planner in MILP:
-        raise MastlError("--checkpoint and --refine are for the learned planners, not the MILP")
+                         f"{', '.join(LEARNED + MILP + (CE,))}")
+    if (checkpoint is not None or refine) and planner not in LEARNED:
+        raise MastlError(f"--checkpoint and --refine are for the learned planners, not "
+                         f"{planner}")
     refine = refine_steps(refine, planner)
     if output is not None:
         check_writable(output)
@@ -104,6 +110,14 @@ def plan_command(
         solved = (plan_milp_shared(spec, n_agents, config) if planner == "milp-shared" else
                   plan_milp(spec, np.asarray(episode.agents[:, :2], np.float64), config))
         waypoints, seconds, status = solved.waypoints, solved.planning_time_s, solved.status
+    elif planner == CE:
+        from mastl_cli.planning.ce import ce_status
+        from mastl_cli.planning.evaluate import ce_planner
+        from mastl_cli.planning.timing import time_warm
+
+        timed = time_warm(ce_planner(spec), episode, repeats=1)
+        waypoints, seconds, status = timed.result.waypoints, timed.mean_s, ce_status(
+            timed.result)
     else:
         waypoints, seconds, status = _learned_plan(spec, env, params, episode, planner,
                                                    checkpoint, repeats, refine)

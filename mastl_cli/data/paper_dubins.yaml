@@ -13,7 +13,7 @@
 #
 # Planners, paper name -> mastl name: GNN-ODE -> gnn-ode, ODE -> ode, STLPY -> milp,
 # STLPY (S) -> milp-shared, CE -> ce (the centralized counterexample-guided planner of
-# Dawson et al., which mastl does not reproduce). Specs: Seq. / Sequence -> seq, and
+# Dawson et al., mastl's `--planner ce`). Specs: Seq. / Sequence -> seq, and
 # branch, cover, loop, signal.
 #
 # Tables (each entry names its own):

@@ -24,9 +24,6 @@ PaperKey = tuple[str, str, int, str, str]  # (spec, env, n, planner, metric)
 TABLE_PRECEDENCE = ("tab:rebuttal-perf", "tab:rebuttal-finish-safe",
                     "tab:dubins-spec-v-n-results", "tab:dubins-ode-ablation")
 
-# Planners in the paper's tables that mastl has no implementation of.
-PAPER_NOT_REPRODUCED = ("ce",)
-
 PERCENT_METRICS = ("finish_rate", "safety_rate", "success_rate")
 
 _DATA_FILE = "data/paper_dubins.yaml"

@@ -21,6 +21,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from mastl_cli.dsl.spec import Spec
 from mastl_cli.envs import Env, EnvState, WorldParams
 from mastl_cli.errors import MastlError
+from mastl_cli.planning.ce import CeConfig, ce_status, plan_ce
 from mastl_cli.planning.checkpoints import load_learned_planner, spec_name
 from mastl_cli.planning.episodes import planning_episodes
 from mastl_cli.planning.measures import plan_measures
@@ -30,7 +31,7 @@ from mastl_cli.sim import FollowConfig, agent_outcomes, simulate, summarize
 from mastl_cli.stl import compile_spec
 
 MILP_PLANNERS = ("milp", "milp-shared")
-ALL_PLANNERS = LEARNED_PLANNERS + MILP_PLANNERS
+ALL_PLANNERS = LEARNED_PLANNERS + MILP_PLANNERS + ("ce",)
 
 
 @dataclass(frozen=True)
@@ -60,8 +61,16 @@ def plan_cell(spec: Spec, env: Env, params: WorldParams, planner: str, episodes:
     episode alone). MILP: each episode's time is the sum of its cold per-agent solves; the
     shared plan does not depend on the starts, so it is solved once and every episode is
     charged that solve. `refine`: test-time refinement steps of learned plans (timed with
-    them)."""
+    them). CE: each episode planned alone, its time one warm run (the first episode is run
+    once more to compile)."""
     n_episodes = episodes.agents.shape[0]
+    if planner == "ce":
+        plan_one = ce_planner(spec)
+        timed = [time_warm(plan_one, jax.tree.map(lambda a: a[i], episodes), repeats=1)
+                 for i in range(n_episodes)]
+        return CellPlans(np.stack([np.asarray(t.result.waypoints) for t in timed]),
+                         tuple(t.mean_s for t in timed),
+                         tuple(ce_status(t.result) for t in timed))
     if planner in LEARNED_PLANNERS:
         plan_one, weights = load_learned_planner(spec, env, params, planner, checkpoint,
                                                  refine)
@@ -84,6 +93,12 @@ def plan_cell(spec: Spec, env: Env, params: WorldParams, planner: str, episodes:
         plans = [plan_milp(spec, starts[i], config) for i in range(n_episodes)]
     return CellPlans(np.stack([p.waypoints for p in plans]),
                      tuple(p.planning_time_s for p in plans), tuple(p.status for p in plans))
+
+
+def ce_planner(spec: Spec, config: CeConfig = CeConfig()) -> Callable:
+    """episode -> CePlan, jitted (one compilation per agent count)."""
+    compiled = compile_spec(spec)
+    return jax.jit(lambda episode: plan_ce(compiled, episode, spec.plan.length, config))
 
 
 def milp_solves(planner: str, n_agents: int, n_episodes: int) -> int:
@@ -149,5 +164,5 @@ def evaluate_cell(spec: Spec, env: Env, params: WorldParams, planner: str, n_age
 
 
 __all__ = ["ALL_PLANNERS", "CellPlans", "EpisodeScore", "LEARNED_PLANNERS", "MILP_PLANNERS",
-           "evaluate_cell",
-           "milp_solves", "plan_cell", "run_episodes", "spec_name"]
+           "ce_planner", "evaluate_cell", "milp_solves", "plan_cell", "run_episodes",
+           "spec_name"]
