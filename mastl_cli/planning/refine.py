@@ -21,7 +21,9 @@ from mastl_cli.envs import EnvState
 from mastl_cli.planning.losses import ROLLOUT_TERMS, LossContext, planner_loss
 
 DEFAULT_REFINE_STEPS = 50  # `mastl plan` and `mastl eval` for the learned planners (issue H)
-REFINE_LEARNING_RATE = 0.05  # m per step at most, about: Adam's steps are near the rate
+# m per step at most, about; 0.05 and 0.2 measured against it on 13 specs
+# (bench/notes/2026-12-17-ce-and-refine-rate.md)
+REFINE_LEARNING_RATE = 0.1
 
 
 class Refinement(NamedTuple):
