@@ -83,7 +83,8 @@ def show(metric: str, value: float | None) -> str:
 
 
 SHORT_NAMES = {"success_rate": "success", "finish_rate": "finish", "safety_rate": "safety",
-               "ttr": "ttr", "planning_time_s": "planning (ms)"}
+               "ttr": "ttr", "planning_time_s": "planning (ms)",
+               "plan_satisfied_rate": "plans ok"}
 
 
 def eval_table(metrics: str, *paths: str, horizons: dict[str, int] | None = None) -> str:
