@@ -37,7 +37,7 @@ def tiny():
 def tiny_plans(tiny):
     """The default CE of two episodes (N = 3, seeds 0 and 1), planned as `mastl eval` does."""
     spec, _, env, params = tiny
-    planner = ce_planner(spec, params.area_size)
+    planner = ce_planner(spec)
     starts = [planning_episode(env, params, 3, seed) for seed in (0, 1)]
     return starts, [planner(start) for start in starts], planner
 
@@ -105,9 +105,7 @@ def test_eval_cells_and_plan_run_ce(tiny, tiny_plans, tmp_path):
 
 
 def test_bad_settings_are_refused():
-    with pytest.raises(MastlError, match="plan_steps and restarts >= 1"):
+    with pytest.raises(MastlError, match="plan_steps >= 1"):
         CeConfig(plan_steps=0)
-    with pytest.raises(MastlError, match="plan_steps and restarts >= 1"):
-        CeConfig(restarts=0)
     with pytest.raises(MastlError, match="learning rates"):
         CeConfig(learning_rate=0.0)

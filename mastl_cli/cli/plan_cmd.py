@@ -115,7 +115,7 @@ def plan_command(
         from mastl_cli.planning.evaluate import ce_planner
         from mastl_cli.planning.timing import time_warm
 
-        timed = time_warm(ce_planner(spec, area), episode, repeats=1)
+        timed = time_warm(ce_planner(spec), episode, repeats=1)
         waypoints, seconds, status = timed.result.waypoints, timed.mean_s, ce_status(
             timed.result)
     else:

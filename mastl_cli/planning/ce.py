@@ -13,12 +13,7 @@ the cars take two to three times the plan's k T steps in closed loop, so no plan
 deadlines (measured on seq, bench/notes/2026-12-17-ce.md). An agent's robustness is the
 smaller of its waypoints' and its reach trace's, so the plan itself satisfies the spec too.
 
-The plan starts from `warm_steps` Adam steps on the waypoints' own robustness, from several
-starting plans at once (the agent standing still, and `restarts - 1` plans drawn uniformly in
-the workspace), each agent keeping the one that ends most robust: from standing still alone,
-the smooth robustness of "visit A, B and C in any order" has no descent to a plan that
-satisfies it (cover: 0 of 80 agents; branch: 41 %), from four starts every agent gets there
-(bench/notes/2026-12-17-ce-and-refine-rate.md). Then each round
+The plan starts from `warm_steps` Adam steps on the waypoints' own robustness. Then each round
 re-optimises it (Adam) on the mean hinged robustness over the counterexamples found so far,
 and an adversary (projected Adam from a random offset) looks for the start offsets that lower
 every agent's robustness most; they join the set. The rounds end once the adversary's offsets
@@ -47,7 +42,6 @@ from mastl_cli.stl import CompiledSpec
 class CeConfig:
     start_range: float = 0.2  # m: the adversary moves each start within this box
     warm_steps: int = 1000  # Adam steps on the waypoints' own robustness, before any round
-    restarts: int = 4  # starting plans of those steps: standing still, and random ones
     rounds: int = 5  # counterexample rounds at most (the set holds rounds + 1 offsets)
     plan_steps: int = 150  # Adam steps on the plan per round
     attack_steps: int = 20  # projected Adam steps of the adversary per round
@@ -60,10 +54,9 @@ class CeConfig:
 
     def __post_init__(self):
         if not self.start_range >= 0 or min(self.warm_steps, self.rounds,
-                                            self.attack_steps) < 0 or \
-                min(self.plan_steps, self.restarts) < 1:
+                                            self.attack_steps) < 0 or self.plan_steps < 1:
             raise MastlError("CE needs start_range >= 0, warm_steps, rounds and attack_steps "
-                             ">= 0 and plan_steps and restarts >= 1")
+                             ">= 0 and plan_steps >= 1")
         if not (self.learning_rate > 0 and self.attack_learning_rate > 0
                 and self.temperature > 0):
             raise MastlError("CE's learning rates and temperature must be > 0")
@@ -164,34 +157,14 @@ def initial_waypoints(start: EnvState, length: int) -> Array:
     return jnp.repeat(position[:, None], length + 1, axis=1)
 
 
-def warm_start(problem: _Problem, start: EnvState, length: int,
-               bounds: tuple[tuple[float, float], tuple[float, float]], key: Array) -> Array:
-    """Each agent's most robust plan [N, T+1, 2] after warm_steps from `restarts` starting
-    plans: standing still, and random waypoints uniform in `bounds` ((x_low, y_low), (x_high,
-    y_high))."""
-    config = problem.config
-    still = initial_waypoints(start, length)
-    drawn = jax.random.uniform(key, (config.restarts - 1,) + still.shape, still.dtype,
-                               jnp.asarray(bounds[0], still.dtype),
-                               jnp.asarray(bounds[1], still.dtype))
-    plans = jax.vmap(lambda plan: _descend(lambda p: _waypoint_objective(problem, p), plan,
-                                           config.learning_rate, config.warm_steps))(
-        jnp.concatenate([still[None], drawn]))  # [R, N, T+1, 2]
-    best = jnp.argmax(jax.vmap(problem.spec.robustness)(plans), axis=0)  # [N]
-    return plans[best, jnp.arange(still.shape[0])]
-
-
 def plan_ce(spec: CompiledSpec, start: EnvState, length: int,
-            bounds: tuple[tuple[float, float], tuple[float, float]],
             config: CeConfig = CeConfig()) -> CePlan:
     """The CE plan of one episode (`start` its state at t = 0, `length` the spec's plan
-    length T, `bounds` where random starting plans are drawn: losses.workspace_bounds);
-    pure, jit it."""
+    length T); pure, jit it."""
     problem = _Problem(spec, start.agents[:, :2], config)
     n_agents = start.agents.shape[0]
     counterexamples = jnp.zeros((config.rounds + 1, n_agents, 2), start.agents.dtype)
-    warm_key, *keys = jax.random.split(jax.random.PRNGKey(config.seed), config.rounds + 2)
-    keys = jnp.stack(keys)
+    keys = jax.random.split(jax.random.PRNGKey(config.seed), config.rounds + 1)
 
     def unfinished(carry):
         round_index, _, _, worst = carry
@@ -209,9 +182,10 @@ def plan_ce(spec: CompiledSpec, start: EnvState, length: int,
         counterexamples = counterexamples.at[following].set(offsets)
         return round_index + 1, plan, counterexamples, worst
 
-    # reaching the regions takes many steps (bench/waypoints_direct.py): taken on the
-    # waypoints alone, the rounds then only adjust the plan
-    warm = warm_start(problem, start, length, bounds, warm_key)
+    # from standing still, reaching the regions takes many steps (bench/waypoints_direct.py):
+    # taken on the waypoints alone, the rounds then only adjust the plan
+    warm = _descend(lambda p: _waypoint_objective(problem, p), initial_waypoints(start, length),
+                    config.learning_rate, config.warm_steps)
     initial = (jnp.zeros((), jnp.int32), warm, counterexamples,
                jnp.full((n_agents,), -jnp.inf, start.agents.dtype))
     rounds, plan, _, worst = jax.lax.while_loop(unfinished, one_round, initial)

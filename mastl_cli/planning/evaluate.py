@@ -24,7 +24,6 @@ from mastl_cli.errors import MastlError
 from mastl_cli.planning.ce import CeConfig, ce_status, plan_ce
 from mastl_cli.planning.checkpoints import load_learned_planner, spec_name
 from mastl_cli.planning.episodes import planning_episodes
-from mastl_cli.planning.losses import workspace_bounds
 from mastl_cli.planning.measures import plan_measures
 from mastl_cli.planning.planner import PLANNERS as LEARNED_PLANNERS
 from mastl_cli.planning.timing import time_warm
@@ -66,7 +65,7 @@ def plan_cell(spec: Spec, env: Env, params: WorldParams, planner: str, episodes:
     once more to compile)."""
     n_episodes = episodes.agents.shape[0]
     if planner == "ce":
-        plan_one = ce_planner(spec, params.area_size)
+        plan_one = ce_planner(spec)
         timed = [time_warm(plan_one, jax.tree.map(lambda a: a[i], episodes), repeats=1)
                  for i in range(n_episodes)]
         return CellPlans(np.stack([np.asarray(t.result.waypoints) for t in timed]),
@@ -96,12 +95,10 @@ def plan_cell(spec: Spec, env: Env, params: WorldParams, planner: str, episodes:
                      tuple(p.planning_time_s for p in plans), tuple(p.status for p in plans))
 
 
-def ce_planner(spec: Spec, area_size: float, config: CeConfig = CeConfig()) -> Callable:
-    """episode -> CePlan, jitted (one compilation per agent count); random starting plans are
-    drawn in the area grown to hold the spec's regions."""
+def ce_planner(spec: Spec, config: CeConfig = CeConfig()) -> Callable:
+    """episode -> CePlan, jitted (one compilation per agent count)."""
     compiled = compile_spec(spec)
-    bounds = workspace_bounds(spec, area_size)
-    return jax.jit(lambda episode: plan_ce(compiled, episode, spec.plan.length, bounds, config))
+    return jax.jit(lambda episode: plan_ce(compiled, episode, spec.plan.length, config))
 
 
 def milp_solves(planner: str, n_agents: int, n_episodes: int) -> int:
