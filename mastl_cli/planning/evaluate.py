@@ -26,7 +26,7 @@ from mastl_cli.planning.checkpoints import load_learned_planner, spec_name
 from mastl_cli.planning.episodes import planning_episodes
 from mastl_cli.planning.measures import plan_measures
 from mastl_cli.planning.planner import PLANNERS as LEARNED_PLANNERS
-from mastl_cli.planning.timing import time_warm
+from mastl_cli.planning.timing import time_each, time_warm
 from mastl_cli.sim import FollowConfig, agent_outcomes, simulate, summarize
 from mastl_cli.stl import compile_spec
 
@@ -61,13 +61,12 @@ def plan_cell(spec: Spec, env: Env, params: WorldParams, planner: str, episodes:
     episode alone). MILP: each episode's time is the sum of its cold per-agent solves; the
     shared plan does not depend on the starts, so it is solved once and every episode is
     charged that solve. `refine`: test-time refinement steps of learned plans (timed with
-    them). CE: each episode planned alone, its time one warm run (the first episode is run
-    once more to compile)."""
+    them). CE: each episode planned alone, its time that one warm run (the first episode is
+    run once more to compile)."""
     n_episodes = episodes.agents.shape[0]
     if planner == "ce":
-        plan_one = ce_planner(spec)
-        timed = [time_warm(plan_one, jax.tree.map(lambda a: a[i], episodes), repeats=1)
-                 for i in range(n_episodes)]
+        timed = time_each(ce_planner(spec), [jax.tree.map(lambda a: a[i], episodes)
+                                             for i in range(n_episodes)])
         return CellPlans(np.stack([np.asarray(t.result.waypoints) for t in timed]),
                          tuple(t.mean_s for t in timed),
                          tuple(ce_status(t.result) for t in timed))

@@ -24,3 +24,17 @@ def time_warm(function: Callable, *args, repeats: int = 20) -> Timed:
         result = jax.block_until_ready(function(*args))
         seconds.append(time.perf_counter() - started)
     return Timed(result, statistics.fmean(seconds), statistics.median(seconds))
+
+
+def time_each(function: Callable, arguments: list) -> list[Timed]:
+    """One timed call per argument, to block_until_ready, after one call on the first to
+    compile: for planners too slow to repeat (CE), each run is its own plan."""
+    if arguments:
+        jax.block_until_ready(function(arguments[0]))
+    timed = []
+    for argument in arguments:
+        started = time.perf_counter()
+        result = jax.block_until_ready(function(argument))
+        seconds = time.perf_counter() - started
+        timed.append(Timed(result, seconds, seconds))
+    return timed
