@@ -16,6 +16,7 @@ from mastl_cli.dsl import parse_spec
 from mastl_cli.dsl import spec as s
 from mastl_cli.dsl.spec import format_formula
 from mastl_cli.stl import compile_spec
+from mastl_cli.stl import robustness as robustness_module
 
 SPECS = sorted(Path(__file__).resolve().parent.parent.glob("specs/*.stl"))
 
@@ -309,6 +310,28 @@ def test_jit_and_vmap_match_eager(x64, text):
                                rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(np.asarray(jax.vmap(compiled.trace)(batch)), eager,
                                rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_windows_wider_than_short_window_match_reference(x64, monkeypatch):
+    """Windows beyond SHORT_WINDOW take the blocks' associative scans, the others (and every
+    window of the rtamt tests' short traces) the shifted copies: the blocks against brute
+    force (exact), and the smooth values and gradients of one path against the other's."""
+    compiled = _compiled("eventually[0, 40] in(A) and always[3, 38] x > -1")
+    assert 38 - 3 + 1 > robustness_module.SHORT_WINDOW
+    batch = jnp.asarray(np.random.default_rng(17).uniform(-1.5, 3.5, size=(2, 60, 2)))
+    np.testing.assert_allclose(np.asarray(jax.jit(compiled.trace)(batch)),
+                               reference_batch(compiled.formula, np.asarray(batch)),
+                               rtol=1e-12, atol=1e-12)
+
+    def smooth():  # the compilations dominate this test's time: one operator, jitted
+        value = lambda b: compiled.robustness(b, 5.0)
+        return jax.jit(value)(batch), jax.jit(jax.grad(lambda b: value(b).sum()))(batch)
+
+    blocks = smooth()
+    monkeypatch.setattr(robustness_module, "SHORT_WINDOW", 1000)
+    for short, block in zip(smooth(), blocks):
+        np.testing.assert_allclose(np.asarray(short), np.asarray(block), rtol=1e-9, atol=1e-9)
 
 
 def test_exact_gradient_picks_the_maximising_step(x64):

@@ -62,11 +62,12 @@ def trace_robustness(spec: CompiledSpec, waypoints: Array, starts: Array, trace:
     paper's). "reach": the smaller of the waypoints' and their entry points'; a reach position
     between a waypoint and its entry point then satisfies the spec whenever both do (box
     robustness is concave in the position and these specs are monotone in their predicates)."""
-    robustness = stl_robustness(spec, waypoints, temperature, operator)
     if trace == "plan":
-        return robustness
+        return stl_robustness(spec, waypoints, temperature, operator)
     entries = entry_points(starts, waypoints, goal_radius)
-    return jnp.minimum(robustness, stl_robustness(spec, entries, temperature, operator))
+    # one robustness call on both traces: half the small ops of two, on the CPU
+    both = stl_robustness(spec, jnp.stack([waypoints, entries]), temperature, operator)
+    return jnp.minimum(both[0], both[1])
 
 
 def follow_synchronously(env: Env, params: WorldParams, controller: Callable, weights,

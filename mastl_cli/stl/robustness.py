@@ -14,8 +14,9 @@ Both tend to the exact value as tau grows. To keep values and gradients finite, 
 stands in -BIG / +BIG for the infinities of empty windows and the constants false / true.
 
 Costs: eventually, always and (exact) until are O(T) per operator with windowed reductions
-(van Herk / Gil-Werman blocks and associative scans), never a T x T mask; smooth bounded until
-is O(T * (b - a)) by its recurrence.
+(van Herk / Gil-Werman blocks and associative scans), never a T x T mask, except that a
+window of at most SHORT_WINDOW steps reduces its shifted copies (O(T * width), faster at that
+size); smooth bounded until is O(T * (b - a)) by its recurrence.
 """
 
 from __future__ import annotations
@@ -34,6 +35,11 @@ from mastl_cli.errors import TraceError
 SmoothOperator = Literal["logsumexp", "softmax"]
 SMOOTH_OPERATORS: tuple[str, ...] = ("logsumexp", "softmax")
 BIG = 1e9  # smooth mode's stand-in for infinity: far beyond any distance, finite in float32
+# Windows up to this width reduce `width` shifted copies elementwise: XLA fuses them into one
+# loop, where the blocks' associative scans cost dozens of small ops and their gradients; on
+# the CPU that made refinement's gradient 2-3x slower at the paper's T = 15-30
+# (bench/notes/2026-12-17-refine-time.md). Wider windows keep the O(T) blocks.
+SHORT_WINDOW = 32
 
 
 # A reduction is a commutative monoid over "lifted" values: lift, combine, then lower back.
@@ -43,15 +49,20 @@ class _MaxReduction:
     combine: Callable
     lower: Callable
     bottom: float  # the value whose lift is the identity (exact: -inf, smooth: -BIG)
+    # the max over axis 0 in one reduction: a chain of pairwise combines is as deep as the
+    # axis is long, and so is its gradient
+    over_axis: Callable
 
 
 def _exact_max() -> _MaxReduction:
-    return _MaxReduction(lambda x: x, jnp.maximum, lambda v: v, -jnp.inf)
+    return _MaxReduction(lambda x: x, jnp.maximum, lambda v: v, -jnp.inf,
+                         lambda x: jnp.max(x, axis=0))
 
 
 def _logsumexp_max(temperature) -> _MaxReduction:
     return _MaxReduction(lambda x: x * temperature, jnp.logaddexp, lambda v: v / temperature,
-                         -BIG)
+                         -BIG, lambda x: _peak(x) + jnp.log(jnp.sum(_weights(x, temperature),
+                                                                   axis=0)) / temperature)
 
 
 def _softmax_max(temperature) -> _MaxReduction:
@@ -64,7 +75,19 @@ def _softmax_max(temperature) -> _MaxReduction:
         return m, w1 * e1 + w2 * e2, u1 * e1 + u2 * e2
 
     return _MaxReduction(lambda x: (x * temperature, jnp.ones_like(x), x), combine,
-                         lambda v: v[2] / v[1], -BIG)
+                         lambda v: v[2] / v[1], -BIG,
+                         lambda x: (jnp.sum(x * _weights(x, temperature), axis=0)
+                                    / jnp.sum(_weights(x, temperature), axis=0)))
+
+
+def _peak(stacked):
+    return lax.stop_gradient(jnp.max(stacked, axis=0))
+
+
+def _weights(stacked, temperature):
+    """exp(tau (x - max x)) over axis 0. Scaling the differences, not x: jitted on the CPU,
+    log(sum(exp(tau x - max))) + max overflows to inf at tau x ~ 1e13 (tau 1e4, x = BIG)."""
+    return jnp.exp((stacked - _peak(stacked)) * temperature)
 
 
 class _Semantics:
@@ -76,12 +99,7 @@ class _Semantics:
         self.infinity = jnp.inf if exact else BIG
 
     def max(self, stacked):  # reduce axis 0
-        r = self.reduction
-        lifted = r.lift(stacked)
-        total = jax.tree.map(lambda leaf: leaf[0], lifted)
-        for i in range(1, stacked.shape[0]):
-            total = r.combine(total, jax.tree.map(lambda leaf: leaf[i], lifted))
-        return r.lower(total)
+        return self.reduction.over_axis(stacked)
 
     def min(self, stacked):
         return -self.max(-stacked)
@@ -105,6 +123,8 @@ class _Semantics:
         width = upper - lower + 1
         if width == 1:
             return shifted
+        if width <= SHORT_WINDOW:
+            return self.max(jnp.stack([self.shift(shifted, j, r.bottom) for j in range(width)]))
         blocks = -(-n // width) + 1
         padded = jnp.concatenate(
             [shifted, jnp.full(shifted.shape[:-1] + (blocks * width - n,), r.bottom,
