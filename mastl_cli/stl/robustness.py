@@ -37,7 +37,7 @@ SMOOTH_OPERATORS: tuple[str, ...] = ("logsumexp", "softmax")
 BIG = 1e9  # smooth mode's stand-in for infinity: far beyond any distance, finite in float32
 # Windows up to this width reduce `width` shifted copies elementwise: XLA fuses them into one
 # loop, where the blocks' associative scans cost dozens of small ops and their gradients; on
-# the CPU that made refinement's gradient 2-3x slower at the paper's T = 15-30
+# the CPU that made refinement's gradient 3-5x slower at the paper's T = 15-30
 # (bench/notes/2026-12-17-refine-time.md). Wider windows keep the O(T) blocks.
 SHORT_WINDOW = 32
 
@@ -75,9 +75,12 @@ def _softmax_max(temperature) -> _MaxReduction:
         return m, w1 * e1 + w2 * e2, u1 * e1 + u2 * e2
 
     return _MaxReduction(lambda x: (x * temperature, jnp.ones_like(x), x), combine,
-                         lambda v: v[2] / v[1], -BIG,
-                         lambda x: (jnp.sum(x * _weights(x, temperature), axis=0)
-                                    / jnp.sum(_weights(x, temperature), axis=0)))
+                         lambda v: v[2] / v[1], -BIG, lambda x: _softmax_mean(x, temperature))
+
+
+def _softmax_mean(stacked, temperature):
+    weights = _weights(stacked, temperature)
+    return jnp.sum(stacked * weights, axis=0) / jnp.sum(weights, axis=0)
 
 
 def _peak(stacked):
