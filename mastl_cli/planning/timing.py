@@ -20,9 +20,8 @@ def time_warm(function: Callable, *args, repeats: int = 20) -> Timed:
     result = jax.block_until_ready(function(*args))
     seconds = []
     for _ in range(repeats):
-        started = time.perf_counter()
-        result = jax.block_until_ready(function(*args))
-        seconds.append(time.perf_counter() - started)
+        result, elapsed = _timed_call(function, *args)
+        seconds.append(elapsed)
     return Timed(result, statistics.fmean(seconds), statistics.median(seconds))
 
 
@@ -33,8 +32,12 @@ def time_each(function: Callable, arguments: list) -> list[Timed]:
         jax.block_until_ready(function(arguments[0]))
     timed = []
     for argument in arguments:
-        started = time.perf_counter()
-        result = jax.block_until_ready(function(argument))
-        seconds = time.perf_counter() - started
+        result, seconds = _timed_call(function, argument)
         timed.append(Timed(result, seconds, seconds))
     return timed
+
+
+def _timed_call(function: Callable, *args) -> tuple[object, float]:
+    started = time.perf_counter()
+    result = jax.block_until_ready(function(*args))
+    return result, time.perf_counter() - started
