@@ -120,6 +120,22 @@ def test_separation_counts_close_pairs_once():
     assert float(separation(plan, 0.2)) == 0.0
 
 
+@pytest.mark.parametrize("window", [0, 2, 9])
+def test_separation_window_matches_a_loop_over_agent_pairs_and_times(window):
+    rng = np.random.default_rng(3)
+    plan = rng.uniform(0.0, 1.0, (4, 6, 2))
+    expected = 0.0
+    for i in range(4):
+        for j in range(4):
+            for t in range(6):
+                for u in range(6):
+                    if i != j and abs(t - u) <= window:
+                        gap = np.linalg.norm(plan[i, t] - plan[j, u])
+                        expected += max(0.6 - gap, 0.0) ** 2
+    np.testing.assert_allclose(separation(jnp.asarray(plan), 0.6, window),
+                               expected / (2 * 4 * 6), rtol=1e-5)
+
+
 def _walked_entry_points(start, waypoints, radius, stride=1e-4):
     """Brute force: walk in tiny strides toward each waypoint until within the radius."""
     position, entries = np.array(start, float), []

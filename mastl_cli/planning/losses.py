@@ -113,14 +113,21 @@ def _closeness(offsets: Array, distance: float) -> Array:
     return jnp.sum(jnp.where(others, jax.nn.relu(distance - gaps) ** 2, 0.0))
 
 
-def separation(waypoints: Array, distance: float) -> Array:
-    """Crowding of one episode's plan [N, T+1, 2]: sum over agent pairs of
-    relu(distance - ||g_t^i - g_t^j||)^2, averaged over t and agents. Agents whose waypoints
-    coincide queue and block each other under the safe controller; this keeps them apart at
-    equal plan times (all agents of a spec visit its regions at similar t)."""
+def separation(waypoints: Array, distance: float, window: int = 0) -> Array:
+    """Crowding of one episode's plan [N, T+1, 2]: sum over agent pairs and over plan times t,
+    t' with |t - t'| <= window of relu(distance - ||g_t^i - g_t'^j||)^2, averaged over t and
+    agents. Agents whose waypoints coincide queue and block each other under the safe
+    controller; this keeps them apart at equal plan times (all agents of a spec visit its
+    regions at similar t). Followers fall behind their plan by different amounts, so in the
+    closed loop agent i at waypoint t meets agent j near waypoint t' != t: `window` covers
+    that drift."""
     n_agents, n_times = waypoints.shape[:2]
-    offsets = waypoints[:, None] - waypoints[None, :]
-    return _closeness(offsets, distance) / (2 * n_agents * n_times)
+    total = _closeness(waypoints[:, None] - waypoints[None, :], distance)
+    for shift in range(1, min(window, n_times - 1) + 1):
+        # every ordered pair (i later, j earlier) once; as the same-step sum, each pair twice
+        later, earlier = waypoints[:, shift:], waypoints[:, :-shift]
+        total = total + 2 * _closeness(later[:, None] - earlier[None, :], distance)
+    return total / (2 * n_agents * n_times)
 
 
 def parking(waypoints: Array, distance: float) -> Array:
@@ -202,8 +209,8 @@ def separation_term(waypoints: Array, starts: EnvState, context: LossContext,
                     config) -> Array:
     if not config.separation_distance > 0:
         return jnp.zeros((), waypoints.dtype)
-    return jnp.mean(jax.vmap(lambda plan: separation(plan, config.separation_distance))(
-        waypoints))
+    return jnp.mean(jax.vmap(lambda plan: separation(
+        plan, config.separation_distance, config.separation_window))(waypoints))
 
 
 def parking_term(waypoints: Array, starts: EnvState, context: LossContext, config) -> Array:
