@@ -18,6 +18,7 @@ from mastl_cli.envs import (
     sample_obstacles,
     signed_distance_to_obstacles,
 )
+from mastl_cli.envs.geometry import dot, squared_norm
 
 
 def numpy_corners(center, half_size, angle):
@@ -113,3 +114,14 @@ def test_safety_helpers_flag_collisions_and_obstacle_contact():
     alone = EnvState(agents[:1], agents[:1], Obstacles(*(x[:0] for x in obstacles)))
     assert np.isinf(min_agent_distance(alone, params)).all()
     assert np.isinf(min_obstacle_distance(alone)).all()
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_squared_norm_and_dot_match_numpy(dim):
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=(2, 5, 7, dim)).astype(np.float32)
+    np.testing.assert_allclose(squared_norm(jnp.asarray(a)), np.sum(a * a, axis=-1), rtol=1e-6)
+    np.testing.assert_allclose(dot(jnp.asarray(a), jnp.asarray(b)), np.sum(a * b, axis=-1),
+                               rtol=1e-5, atol=1e-6)
+    jitted = jax.jit(squared_norm)(jnp.asarray(a))
+    np.testing.assert_allclose(jitted, np.sum(a * a, axis=-1), rtol=1e-6)

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from mastl_cli.envs import EnvState, WorldParams
-from mastl_cli.envs.geometry import safe_norm
+from mastl_cli.envs.geometry import dot, safe_norm, squared_norm
 from mastl_cli.envs.neighbours import nearest_neighbours
 from mastl_cli.envs.obstacles import signed_distance_to_obstacles
 
@@ -67,10 +67,12 @@ def _nearest_agent_gaps(position: Array, points: Array, params: WorldParams,
     reach = params.sensing_radius + 2 * params.agent_radius + config.agent_clearance
     nearest = nearest_neighbours(position, reach, config.nearby_agents, params.area_size)
     others = position[nearest.indices]  # [N, k, 2]
-    gaps = safe_norm(points[:, :, None, :] - others[:, None, :, :]) - 2 * params.agent_radius
-    gaps = jnp.where(nearest.mask[:, None, :], gaps, jnp.inf)
+    # the nearest neighbour by squared distance, one square root per point: sqrt is monotone,
+    # so this equals the minimum of the k norms, at an eighth of the square roots
+    gaps_sq = squared_norm(points[:, :, None, :] - others[:, None, :, :])
+    nearest_sq = jnp.min(jnp.where(nearest.mask[:, None, :], gaps_sq, jnp.inf), axis=-1)
     own = jnp.where(nearest.mask, nearest.distances - 2 * params.agent_radius, jnp.inf)
-    return jnp.min(gaps, axis=-1), jnp.min(own, axis=-1)
+    return jnp.sqrt(nearest_sq) - 2 * params.agent_radius, jnp.min(own, axis=-1)
 
 
 def detour_goals(state: EnvState, params: WorldParams,
@@ -117,7 +119,7 @@ def detour_goals(state: EnvState, params: WorldParams,
     if config.stall_speed is not None and velocity is not None:
         stalled = safe_norm(velocity) < config.stall_speed
         # sliding along an obstacle it is pressed against, without getting nearer its goal
-        sliding = (jnp.sum(velocity * ahead, axis=-1) < config.stall_speed) & (
+        sliding = (dot(velocity, ahead) < config.stall_speed) & (
             own_nearest < config.clearance)
         turn = turn & (stalled | sliding)
     chosen = jnp.take_along_axis(directions, first_clear[:, None, None], axis=1)[:, 0]

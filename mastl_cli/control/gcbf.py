@@ -17,6 +17,7 @@ from jax import Array
 
 from mastl_cli.control.qp import project_one_halfspace
 from mastl_cli.envs import Env, EnvState, Graph, WorldParams, is_unsafe
+from mastl_cli.envs.geometry import dot, squared_norm
 from mastl_cli.nn.gnn import GnnConfig, apply_gnn, init_gnn
 from mastl_cli.nn.mlp import apply_dense, apply_mlp, init_dense, init_mlp
 
@@ -139,9 +140,9 @@ class GcbfQpController:
 
 def _closing_in(offset: Array, closing_velocity: Array, radius: float, reach: float) -> Array:
     """Within `reach` and moving so that the straight line passes within `radius`."""
-    distance_sq = jnp.sum(offset**2, axis=-1)
-    along = jnp.sum(offset * closing_velocity, axis=-1)
-    speed_sq = jnp.sum(closing_velocity**2, axis=-1)
+    distance_sq = squared_norm(offset)
+    along = dot(offset, closing_velocity)
+    speed_sq = squared_norm(closing_velocity)
     miss_sq = distance_sq - along**2 / jnp.where(speed_sq > 0, speed_sq, 1.0)
     return (distance_sq < reach**2) & (along > 0) & (speed_sq > 0) & (miss_sq < radius**2)
 

@@ -6,8 +6,28 @@ import jax.numpy as jnp
 from jax import Array
 
 
+def squared_norm(vectors: Array) -> Array:
+    """Sum of squares over the last axis, written out as x^2 + y^2 for 2-D vectors: XLA on the
+    CPU reduces a minor axis of length 2 far slower than it adds two slices (min over 8
+    neighbours of 48 points' squared gaps, 30 x 32 agents: 7.6 ms as a reduction, 0.38 ms
+    written out). XLA may fuse the sum into a multiply-add, so it can differ from a reduction
+    by an ulp: use it where only comparisons and rankings depend on it."""
+    if vectors.shape[-1] == 2:
+        return vectors[..., 0] ** 2 + vectors[..., 1] ** 2
+    return jnp.sum(vectors**2, axis=-1)
+
+
+def dot(a: Array, b: Array) -> Array:
+    """Inner product over the last axis (written out for 2-D vectors, see squared_norm)."""
+    if a.shape[-1] == 2 and b.shape[-1] == 2:
+        return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
+    return jnp.sum(a * b, axis=-1)
+
+
 def safe_norm(vectors: Array) -> Array:
     """Euclidean norm over the last axis, with gradient 0 (not NaN) at the zero vector."""
+    # a reduction, not squared_norm: the written-out sum may fuse into a multiply-add and move
+    # a reference controller's clipped error by an ulp (every rollout would then change)
     squared = jnp.sum(vectors**2, axis=-1)
     positive = squared > 0
     return jnp.where(positive, jnp.sqrt(jnp.where(positive, squared, 1.0)), 0.0)

@@ -25,6 +25,8 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from mastl_cli.envs.geometry import squared_norm
+
 DEFAULT_CELL_CAPACITY = 32
 # Keeps a within-radius pair from landing two cells apart through rounding of position /
 # cell_side, which is off by about cells_per_side * 2^-24 cells in float32.
@@ -62,7 +64,7 @@ def nearest_neighbours(positions: Array, radius: float, k: int, area_size: float
 def nearest_neighbours_dense(positions: Array, radius: float, k: int) -> Neighbours:
     """Exact search over all N^2 pairs."""
     n_agents = positions.shape[0]
-    gaps_sq = jnp.sum((positions[None, :, :] - positions[:, None, :]) ** 2, axis=-1)
+    gaps_sq = squared_norm(positions[None, :, :] - positions[:, None, :])
     gaps_sq = jnp.where(jnp.eye(n_agents, dtype=bool), jnp.inf, gaps_sq)
     nearest_sq, columns = _k_smallest(gaps_sq, k)
     return _within_radius(nearest_sq, columns, radius)
@@ -97,7 +99,7 @@ def nearest_neighbours_cell_list(positions: Array, radius: float, k: int, area_s
     own_slot = jnp.zeros(n_agents, jnp.int32).at[order].set(jnp.arange(n_agents, dtype=jnp.int32))
     filled &= sorted_slots != own_slot[:, None]
     # Gathering from the sorted positions reads each row of cells as one contiguous slice.
-    gaps_sq = jnp.sum((positions[order][sorted_slots] - positions[:, None, :]) ** 2, axis=-1)
+    gaps_sq = squared_norm(positions[order][sorted_slots] - positions[:, None, :])
     nearest_sq, columns = _k_smallest(jnp.where(filled, gaps_sq, jnp.inf), k)
     return _within_radius(nearest_sq, order[jnp.take_along_axis(sorted_slots, columns, axis=1)],
                           radius)

@@ -31,6 +31,7 @@ from mastl_cli.envs import (
     min_agent_distance,
     min_obstacle_distance,
 )
+from mastl_cli.envs.geometry import squared_norm
 from mastl_cli.errors import MastlError
 
 FINISHED_AGENTS = ("yield", "stop")
@@ -96,7 +97,7 @@ def follow_step(state: FollowerState, waypoints: Array, weights, *, env: Env,
     in_time = state.step <= horizon
     active = (state.target < n_waypoints) & in_time
     current = waypoints[rows, jnp.minimum(state.target, n_waypoints - 1)]
-    close = jnp.sum((position - current) ** 2, axis=-1) < goal_radius**2
+    close = squared_norm(position - current) < goal_radius**2
     late_enough = state.step >= interval * (state.target + 1)
     reached = active & close & late_enough
     slot = jnp.where(reached, state.target, n_waypoints)  # out of range: dropped by .at[]
