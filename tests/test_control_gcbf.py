@@ -17,6 +17,7 @@ from mastl_cli.control.gcbf import (
     gcbf_loss,
     init_weights,
     own_barrier_condition,
+    policy_outputs,
     safe_labels,
     unsafe_agents,
 )
@@ -268,3 +269,30 @@ def test_unlabelled_h_dot_moves_the_cbf_only_where_configured():
     assert norms[True][0] > 1e-6 and norms[False][0] == 0.0  # the CBF, unlabelled agents
     assert min(norms[True][1], norms[False][1]) > 1e-6  # the policy always learns
     assert min(norms[True][2], norms[False][2]) > 1e-6  # a labelled agent moves the CBF
+
+
+@pytest.mark.parametrize("n_obstacles", [0, 3])
+def test_batched_controller_skips_only_masked_neighbour_slots(n_obstacles):
+    # episodes from sparse (a few neighbours) to a crowd (more than 4 within the sensing
+    # radius), so that vmapped over the episode axis both a cut graph and the full one run
+    env = get_env("dubins")
+    params = dataclasses.replace(env.params, area_size=2.0, n_obstacles=n_obstacles)
+    weights = init_weights(jax.random.PRNGKey(0), env, GcbfConfig(gnn=GnnConfig(width=16)))
+    keys = jax.random.split(jax.random.PRNGKey(1), 3)
+    states = jax.vmap(lambda key: env.reset(key, params, 6))(keys)
+    agents = states.agents.at[2, :, :2].set(
+        jnp.array([[1.0, 1.0], [1.1, 1.0], [1.0, 1.1], [0.9, 1.0], [1.0, 0.9], [1.1, 1.1]]))
+    states = states._replace(agents=agents)
+    controller = GcbfController(env)
+    batched = controller.with_episode_axis("episodes")
+    each = jax.jit(jax.vmap(lambda s: controller(weights, s, params)))(states)
+    together = jax.jit(jax.vmap(lambda s: batched(weights, s, params), axis_name="episodes"))
+    np.testing.assert_allclose(together(states), each, rtol=1e-5, atol=1e-6)
+    sparse = jax.tree.map(lambda a: a[:2], states)  # at most a few neighbours: a cut graph
+    np.testing.assert_allclose(together(sparse), each[:2], rtol=1e-5, atol=1e-6)
+    graph = env.graph(jax.tree.map(lambda a: a[2], states), params)
+    assert int(jnp.max(jnp.sum(graph.neighbour_mask, axis=1))) == 5
+    cut = graph.with_neighbour_slots(5)
+    assert cut.edge_features.shape[1] == graph.edge_features.shape[1] - 3
+    np.testing.assert_allclose(policy_outputs(weights["policy"], cut),
+                               policy_outputs(weights["policy"], graph), rtol=1e-5, atol=1e-6)

@@ -148,6 +148,20 @@ def test_cell_list_equals_dense_search():
     np.testing.assert_allclose(from_cells.distances, from_pairs.distances, rtol=1e-6)
 
 
+@pytest.mark.parametrize("cell_radius", [0.7, 1.3])
+def test_cells_wider_than_the_radius_find_the_same_neighbours(cell_radius):
+    # the graph, the safety check and the detour search on one grid (cell_radius) and mask
+    # at their own radius: each must still be exact
+    positions = uniform(6, 600, -0.5, 9.5)
+    search = jax.jit(nearest_neighbours_cell_list, static_argnums=(1, 2, 3, 4, 5))
+    from_cells = search(positions, RADIUS, K, 9.0, 32, cell_radius)
+    from_pairs = dense(positions)
+    np.testing.assert_array_equal(from_cells.indices, from_pairs.indices)
+    np.testing.assert_array_equal(from_cells.mask, from_pairs.mask)
+    np.testing.assert_allclose(from_cells.distances, from_pairs.distances, rtol=1e-6)
+    assert_exact(positions, search(positions, 0.9, K, 9.0, 32, cell_radius), radius=0.9)
+
+
 def test_large_sparse_teams_use_the_cell_list(monkeypatch):
     calls = []
 

@@ -17,6 +17,7 @@ from pathlib import Path
 from mastl_cli.control.detour import DetourConfig, Detouring
 from mastl_cli.control.nominal import NominalController
 from mastl_cli.envs import Env
+from mastl_cli.envs.world import DETOUR_AGENT_CLEARANCE
 from mastl_cli.errors import MastlError
 
 CONTROLLERS = ("nominal", "cbf-qp", "gcbf+", "gcbf+qp")
@@ -28,9 +29,9 @@ def detour_default(env: Env) -> bool:
     return env.name in DETOUR_BY_DEFAULT
 
 
-# metres of gap to another agent's disc below which that agent blocks a stalled learned agent's
-# path (DetourConfig.agent_clearance; picked from 0.05-0.2 m on the crowd test, bench/notes)
-AGENT_CLEARANCE = 0.1
+# DetourConfig.agent_clearance of the learned kinds; the neighbour search's cells are sized
+# for it (WorldParams.neighbour_cell_radius)
+AGENT_CLEARANCE = DETOUR_AGENT_CLEARANCE
 
 
 def _with_detour(controller, env: Env, detour: bool | None, detour_agents: bool | None = None):

@@ -65,7 +65,8 @@ def _nearest_agent_gaps(position: Array, points: Array, params: WorldParams,
     """(gap [N, P] of each path point to the nearest other agent's disc, gap [N] of each agent
     itself), over its `nearby_agents` nearest within the sensing radius plus 2r + clearance."""
     reach = params.sensing_radius + 2 * params.agent_radius + config.agent_clearance
-    nearest = nearest_neighbours(position, reach, config.nearby_agents, params.area_size)
+    nearest = nearest_neighbours(position, reach, config.nearby_agents, params.area_size,
+                                 cell_radius=params.neighbour_cell_radius)
     others = position[nearest.indices]  # [N, k, 2]
     # the nearest neighbour by squared distance, one square root per point: sqrt is monotone,
     # so this equals the minimum of the k norms, at an eighth of the square roots
@@ -127,6 +128,13 @@ def detour_goals(state: EnvState, params: WorldParams,
     return jnp.where(turn[:, None], sub_goal, state.goals)
 
 
+def with_episode_axis(controller: Callable, episode_axis: str) -> Callable:
+    """`controller` told that it runs vmapped over episodes along the axis named
+    `episode_axis` (the kinds that use it: GcbfController); others are returned as they are."""
+    told = getattr(controller, "with_episode_axis", None)
+    return controller if told is None else told(episode_axis)
+
+
 @dataclass(frozen=True)
 class Detouring:
     """A controller that steers `inner` to detour_goals; same interface, same name."""
@@ -141,6 +149,9 @@ class Detouring:
     @property
     def env(self):
         return self.inner.env
+
+    def with_episode_axis(self, episode_axis: str) -> Detouring:
+        return Detouring(with_episode_axis(self.inner, episode_axis), self.config)
 
     def __call__(self, weights, state: EnvState, params: WorldParams) -> Array:
         # every env's edge features are [x, y] or [x, y, vx, vy] (mastl_cli.envs)

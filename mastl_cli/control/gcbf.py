@@ -8,8 +8,10 @@ target CBF. This module holds the networks, the labels and the loss; all pure fu
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
-from typing import NamedTuple
+from functools import partial
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -82,15 +84,46 @@ def gcbf_actions(weights: dict, state: EnvState, graph: Graph, env: Env,
     return env.clip_action(2.0 * policy_outputs(weights["policy"], graph) + u_ref, params)
 
 
+# Neighbour slot counts the policy is also compiled for, besides all of them (GcbfController).
+NEIGHBOUR_SLOT_OPTIONS = (1, 2, 4)
+
+
+def fewest_neighbour_slots(actions: Callable[[Graph], Array], graph: Graph,
+                           episode_axis: str) -> Array:
+    """actions(graph) on the graph cut to the fewest neighbour slots of NEIGHBOUR_SLOT_OPTIONS
+    (or all) that hold every agent's neighbours in every episode of the vmapped axis
+    `episode_axis`: the same actions (Graph.with_neighbour_slots), for a fraction of the
+    GNN's work where agents are sparse. The bound is taken over all episodes so that the
+    choice is one branch for the batch; per episode, vmap would compute every branch."""
+    slots = graph.neighbour_indices.shape[1]
+    options = sorted({k for k in NEIGHBOUR_SLOT_OPTIONS if k < slots} | {slots})
+    busiest = jax.lax.pmax(jnp.max(jnp.sum(graph.neighbour_mask, axis=1)), episode_axis)
+    branch = jnp.searchsorted(jnp.asarray(options), busiest)  # first option >= busiest
+    return jax.lax.switch(branch, [partial(lambda k, g: actions(g.with_neighbour_slots(k)), k)
+                                   for k in options], graph)
+
+
 @dataclass(frozen=True)
 class GcbfController:
-    """The learned safe controller behind the controller interface (weights passed apart)."""
+    """The learned safe controller behind the controller interface (weights passed apart).
+
+    episode_axis: the name of a vmapped axis over episodes the controller runs under (set by
+    batched rollouts through with_episode_axis); with it, the policy skips neighbour slots
+    that are masked in every episode (fewest_neighbour_slots)."""
 
     env: Env
     name: str = "gcbf+"
+    episode_axis: str | None = None
+
+    def with_episode_axis(self, episode_axis: str) -> GcbfController:
+        return dataclasses.replace(self, episode_axis=episode_axis)
 
     def __call__(self, weights, state: EnvState, params: WorldParams) -> Array:
-        return gcbf_actions(weights, state, self.env.graph(state, params), self.env, params)
+        graph = self.env.graph(state, params)
+        actions = lambda g: gcbf_actions(weights, state, g, self.env, params)
+        if self.episode_axis is None:
+            return actions(graph)
+        return fewest_neighbour_slots(actions, graph, self.episode_axis)
 
 
 def own_barrier_condition(cbf_weights: dict, state: EnvState, actions: Array, env: Env,

@@ -57,6 +57,20 @@ class Graph(NamedTuple):
     def _n_neighbours(self) -> int:
         return self.neighbour_indices.shape[-1]
 
+    def with_neighbour_slots(self, k: int) -> Graph:
+        """The same graph with only the first k neighbour slots. Neighbours are sorted nearest
+        first and masked beyond the sensing radius, so where no agent has more than k, only
+        masked slots go, and a GNN (which gives masked slots no weight) gives the same
+        output for less work."""
+        n = self._n_neighbours
+        if k >= n:
+            return self
+        keep = lambda a: jnp.concatenate([a[:, :k], a[:, n:]], axis=1)
+        return Graph(edge_features=keep(self.edge_features), edge_mask=keep(self.edge_mask),
+                     sender_types=keep(self.sender_types),
+                     neighbour_indices=self.neighbour_indices[:, :k],
+                     lidar_hits=self.lidar_hits)
+
 
 def build_graph(state: EnvState, params: WorldParams,
                 edge_embedding: Callable[[Array], Array],
@@ -76,7 +90,7 @@ def build_graph(state: EnvState, params: WorldParams,
     receiver = edge_embedding(agents)
     edge_dim = receiver.shape[1]
     neighbours = nearest_neighbours(positions, params.sensing_radius, n_neighbours,
-                                    params.area_size)
+                                    params.area_size, cell_radius=params.neighbour_cell_radius)
     senders = jax.lax.stop_gradient(receiver) if frozen_neighbours else receiver
     neighbour_features = senders[neighbours.indices] - receiver[:, None, :]
 

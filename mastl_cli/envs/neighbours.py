@@ -44,8 +44,14 @@ class Neighbours(NamedTuple):
 
 
 def nearest_neighbours(positions: Array, radius: float, k: int, area_size: float,
-                       cell_capacity: int = DEFAULT_CELL_CAPACITY) -> Neighbours:
+                       cell_capacity: int = DEFAULT_CELL_CAPACITY,
+                       cell_radius: float | None = None) -> Neighbours:
     """The k nearest other agents of each of `positions` [N, 2] within `radius`.
+
+    `cell_radius` (>= radius; default radius) sizes the cell list's cells. Searches with the
+    same positions, k and cell_radius differ only in their last masking step, so under jit
+    XLA computes the search once for all of them (the graph, the safety check and the
+    detour's agent check share one this way, WorldParams.neighbour_cell_radius).
 
     The cell list reads 9 * cell_capacity candidates per agent against N for the dense search,
     so it is used once N exceeds that (288 at the default capacity; on CPU, k = 8, 8 agents per
@@ -55,9 +61,12 @@ def nearest_neighbours(positions: Array, radius: float, k: int, area_size: float
     lists candidates.
     """
     n_agents = positions.shape[0]
-    sparse_enough = 4 * n_agents <= cell_capacity * grid_cells_per_side(radius, area_size)**2
+    cell_radius = radius if cell_radius is None else max(cell_radius, radius)
+    cells_per_side = grid_cells_per_side(cell_radius, area_size)
+    sparse_enough = 4 * n_agents <= cell_capacity * cells_per_side**2
     if n_agents > 9 * cell_capacity and sparse_enough:
-        return nearest_neighbours_cell_list(positions, radius, k, area_size, cell_capacity)
+        return nearest_neighbours_cell_list(positions, radius, k, area_size, cell_capacity,
+                                            cell_radius)
     return nearest_neighbours_dense(positions, radius, k)
 
 
@@ -71,12 +80,14 @@ def nearest_neighbours_dense(positions: Array, radius: float, k: int) -> Neighbo
 
 
 def nearest_neighbours_cell_list(positions: Array, radius: float, k: int, area_size: float,
-                                 cell_capacity: int = DEFAULT_CELL_CAPACITY) -> Neighbours:
+                                 cell_capacity: int = DEFAULT_CELL_CAPACITY,
+                                 cell_radius: float | None = None) -> Neighbours:
     """Search over each agent's 3 x 3 block of grid cells; positions outside the area count as
     in the border cells, which keeps the search exact for them too (clipping never moves two
     points apart). See the module docstring for when candidates are dropped."""
     n_agents = positions.shape[0]
-    cells_per_side = grid_cells_per_side(radius, area_size)
+    cells_per_side = grid_cells_per_side(radius if cell_radius is None
+                                         else max(cell_radius, radius), area_size)
     cell_side = area_size / cells_per_side
     cell_xy = jnp.clip(jnp.floor(positions / cell_side), 0, cells_per_side - 1).astype(jnp.int32)
     column, row = cell_xy[:, 0], cell_xy[:, 1]

@@ -18,6 +18,10 @@ from mastl_cli.errors import MastlError
 # `sample_env_state` a point is accepted after a handful of draws, far below this.
 MAX_DRAWS_PER_POINT = 10_000
 
+# metres of gap to another agent's disc below which that agent blocks a stalled learned agent's
+# path (control.detour's agent_clearance; picked from 0.05-0.2 m on the crowd test, bench/notes)
+DETOUR_AGENT_CLEARANCE = 0.1
+
 # How goals are drawn: "random" uniformly over the area (GCBF+'s test); "regions" uniformly in
 # one of the paper's four 1 m boxes, the box drawn uniformly, so that agents crowd them.
 GOAL_MODES = ("random", "regions")
@@ -60,6 +64,14 @@ class WorldParams:
             raise EnvConfigError(
                 "obstacle_side_range must satisfy 0 < low <= high, "
                 f"got {self.obstacle_side_range}.")
+
+    @property
+    def neighbour_cell_radius(self) -> float:
+        """Cell size of the agents' neighbour search (envs.neighbours): the graph's sensing
+        radius and the reach of the detour's check for agents near a stalled agent's path
+        (sensing radius + 2r + DETOUR_AGENT_CLEARANCE, control.detour), so that one search
+        serves both."""
+        return self.sensing_radius + 2 * self.agent_radius + DETOUR_AGENT_CLEARANCE
 
     @property
     def start_separation(self) -> float:

@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from mastl_cli.control.detour import with_episode_axis
 from mastl_cli.envs import (
     Env,
     EnvState,
@@ -35,6 +36,7 @@ from mastl_cli.envs.geometry import squared_norm
 from mastl_cli.errors import MastlError
 
 FINISHED_AGENTS = ("yield", "stop")
+EPISODE_AXIS = "episodes"  # the vmapped axis of a batch of rollouts (control.with_episode_axis)
 
 
 @dataclass(frozen=True)
@@ -128,6 +130,8 @@ def follow_step(state: FollowerState, waypoints: Array, weights, *, env: Env,
                                    "goal_radius", "finished_agents", "steps", "record"))
 def _run_chunk(state, waypoints, weights, *, env, params, controller, interval, horizon,
                goal_radius, finished_agents, steps, record):
+    controller = with_episode_axis(controller, EPISODE_AXIS)
+
     def one_episode(episode_state, episode_waypoints):
         def body(carry, _):
             carry, out = follow_step(carry, episode_waypoints, weights, env=env, params=params,
@@ -138,7 +142,7 @@ def _run_chunk(state, waypoints, weights, *, env, params, controller, interval, 
 
         return jax.lax.scan(body, episode_state, None, length=steps)
 
-    return jax.vmap(one_episode)(state, waypoints)
+    return jax.vmap(one_episode, axis_name=EPISODE_AXIS)(state, waypoints)
 
 
 class Rollout(NamedTuple):

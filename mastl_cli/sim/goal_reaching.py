@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from mastl_cli.control.detour import with_episode_axis
 from mastl_cli.envs import (
     GOAL_REGION_CENTRES,
     GOAL_REGION_SIDE,
@@ -38,6 +39,8 @@ from mastl_cli.envs import (
     min_agent_distance,
     min_obstacle_distance,
 )
+from mastl_cli.envs.geometry import squared_norm
+from mastl_cli.sim.closed_loop import EPISODE_AXIS
 
 # Episodes are at least as long as the GCBF+ paper's test (1024 steps), and in a larger area
 # last this many times the steps needed to cross the farthest start-goal distance at the speed
@@ -100,9 +103,9 @@ class GoalReachingResult(NamedTuple):
 
 def _tally_step(tally: Tally, state: EnvState, moved: EnvState, params: WorldParams,
                 config: GoalReachingConfig) -> Tally:
-    gap = jnp.linalg.norm(state.agents[:, :2] - state.goals, axis=-1)
+    gap = jnp.sqrt(squared_norm(state.agents[:, :2] - state.goals))
     at_goal = gap < config.goal_tolerance
-    speed = jnp.linalg.norm(moved.agents[:, :2] - state.agents[:, :2], axis=-1) / params.dt
+    speed = jnp.sqrt(squared_norm(moved.agents[:, :2] - state.agents[:, :2])) / params.dt
     stalled = ~at_goal & (speed < config.stall_speed * params.max_speed)
     # one neighbour search serves both the closest approach and the collision check
     closest = min_agent_distance(state, params)
@@ -116,16 +119,18 @@ def _tally_step(tally: Tally, state: EnvState, moved: EnvState, params: WorldPar
 @partial(jax.jit, static_argnames=("env", "params", "controller", "steps", "config"))
 def _advance(states: EnvState, tally: Tally, weights, *, env, params, controller, steps,
              config):
+    batched = with_episode_axis(controller, EPISODE_AXIS)
+
     def one_episode(state, tally):
         def body(carry, _):
             state, tally = carry
-            moved = env.step(state, controller(weights, state, params), params)
+            moved = env.step(state, batched(weights, state, params), params)
             return (moved, _tally_step(tally, state, moved, params, config)), None
 
         (state, tally), _ = jax.lax.scan(body, (state, tally), None, length=steps)
         return state, tally
 
-    return jax.vmap(one_episode)(states, tally)
+    return jax.vmap(one_episode, axis_name=EPISODE_AXIS)(states, tally)
 
 
 def goal_reaching(env: Env, params: WorldParams, n_agents: int, seeds: Array,
