@@ -14,7 +14,7 @@ import pytest
 from mastl_cli.control import NominalController, get_controller, resolve_controller
 from mastl_cli.control.cbf_qp import CbfQpController
 from mastl_cli.control.detour import DetourConfig, Detouring, detour_goals
-from mastl_cli.envs import EnvState, Obstacles, get_env, sample_obstacles
+from mastl_cli.envs import EnvState, Obstacles, attach_obstacle_grid, get_env, sample_obstacles
 from mastl_cli.errors import MastlError
 
 PARAMS = get_env("si").params  # sensing radius 0.5
@@ -108,6 +108,30 @@ def test_matches_a_brute_force_reference_on_random_scenes():
             np.testing.assert_allclose(got[i], expected, atol=1e-4)
             turned += not np.allclose(expected, goals[i])
     assert turned > 10  # the scenes exercise the turns, not only the pass-through
+
+
+def test_obstacle_grid_gives_the_dense_detour_goals():
+    # many obstacles (the grid is attached from 64 on), some crowding one corner so that more
+    # than `nearby_obstacles` are near an agent and long ones span several cells
+    params = dataclasses.replace(PARAMS, area_size=6.0, n_obstacles=96)
+    config = DetourConfig(stall_speed=None)
+    turned = 0
+    for seed in range(4):
+        key = jax.random.PRNGKey(seed)
+        spread = sample_obstacles(key, 72, 6.0, (0.1, 0.9))
+        corner = sample_obstacles(jax.random.fold_in(key, 3), 24, 1.2, (0.05, 0.3))
+        obstacles = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), spread, corner)
+        points = jax.random.uniform(jax.random.fold_in(key, 1), (64, 2), minval=0.0, maxval=6.0)
+        points = points.at[:16].multiply(0.2)  # among the corner's obstacles
+        goals = jax.random.uniform(jax.random.fold_in(key, 2), (64, 2), minval=0.0, maxval=6.0)
+        dense = state_of(points, goals, obstacles)
+        gridded = attach_obstacle_grid(dense, params)
+        assert gridded.obstacle_grid is not None
+        expected = np.asarray(detour_goals(dense, params, config))
+        np.testing.assert_array_equal(np.asarray(detour_goals(gridded, params, config)),
+                                      expected)
+        turned += int(np.sum(np.any(expected != np.asarray(goals), axis=-1)))
+    assert turned > 10
 
 
 @partial(jax.jit, static_argnames=("controller", "params", "steps"))

@@ -30,7 +30,7 @@ def detour_default(env: Env) -> bool:
 
 
 # DetourConfig.agent_clearance of the learned kinds; the neighbour search's cells are sized
-# for it (WorldParams.neighbour_cell_radius)
+# for it (WorldParams.search_cell_radius)
 AGENT_CLEARANCE = DETOUR_AGENT_CLEARANCE
 
 

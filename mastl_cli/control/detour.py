@@ -17,6 +17,7 @@ underneath still decides every action, so its safety is what it was.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -27,7 +28,8 @@ from jax import Array
 from mastl_cli.envs import EnvState, WorldParams
 from mastl_cli.envs.geometry import dot, safe_norm, squared_norm
 from mastl_cli.envs.neighbours import nearest_neighbours
-from mastl_cli.envs.obstacles import signed_distance_to_obstacles
+from mastl_cli.envs.obstacle_grid import first_cells, nearby_obstacles
+from mastl_cli.envs.obstacles import obstacle_corners, signed_distance_to_obstacles
 
 _SAMPLING_SLACK = 0.01  # metres: a path along a wall samples it at slightly varying distances
 
@@ -50,8 +52,9 @@ class DetourConfig:
     stall_speed: float | None = 0.05
     # obstacles checked per agent, the nearest: a path point lies within the sensing radius,
     # so only obstacles within sensing radius + clearance (0.7 m) of the agent can block it;
-    # more than 8 of them that near would be a dense maze. Checking all M costs O(N M) per
-    # step, 6x the rest of the closed loop at N = 512.
+    # more than 8 of them that near would be a dense maze. Ranking all M costs O(N M) per
+    # step, 6x the rest of the closed loop at N = 512; with an obstacle grid only the
+    # obstacles it lists within that reach of the agent are ranked.
     nearby_obstacles: int = 8
     # metres between the path's centre line and another agent's disc (centre distance - 2r)
     # below which that agent blocks the path; None: only obstacles block (agents block each
@@ -66,7 +69,7 @@ def _nearest_agent_gaps(position: Array, points: Array, params: WorldParams,
     itself), over its `nearby_agents` nearest within the sensing radius plus 2r + clearance."""
     reach = params.sensing_radius + 2 * params.agent_radius + config.agent_clearance
     nearest = nearest_neighbours(position, reach, config.nearby_agents, params.area_size,
-                                 cell_radius=params.neighbour_cell_radius)
+                                 cell_radius=params.search_cell_radius)
     others = position[nearest.indices]  # [N, k, 2]
     # the nearest neighbour by squared distance, one square root per point: sqrt is monotone,
     # so this equals the minimum of the k norms, at an eighth of the square roots
@@ -96,12 +99,31 @@ def detour_goals(state: EnvState, params: WorldParams,
               None]) * directions[:, :, None, :])  # [N, K, S, 2]
     flat = points.reshape(points.shape[0], -1, 2)  # [N, K S, 2]
     obstacles = state.obstacles
-    own_gap = signed_distance_to_obstacles(position, obstacles)  # [N, M]
-    if obstacles.centers.shape[0] > config.nearby_obstacles:
-        own_gap, nearest_ids = jax.lax.top_k(-own_gap, config.nearby_obstacles)
+    grid = state.obstacle_grid
+    if grid is not None:
+        # the obstacles the grid lists near each agent, each once, in a block of cells wide
+        # enough for every one that can block: within the look-ahead plus the clearance
+        cell_side = params.area_size / grid.cell_obstacles.shape[0]
+        reach_cells = math.ceil((params.sensing_radius + config.clearance) / cell_side)
+        n_obstacles = obstacles.centers.shape[0]
+        indices, listed = nearby_obstacles(grid, position, n_obstacles,
+                                           first_cells(grid, obstacle_corners(obstacles)),
+                                           reach_cells)
+        near = jax.tree.map(lambda leaf: leaf[indices], obstacles)  # [N, K, ...]
+        own_gap = jax.vmap(lambda point, some: signed_distance_to_obstacles(point[None], some)[0]
+                           )(position, near)
+        own_gap = jnp.where(listed, own_gap, jnp.inf)  # [N, K]
+    else:
+        near = None
+        own_gap = signed_distance_to_obstacles(position, obstacles)  # [N, M]
+    if own_gap.shape[1] > config.nearby_obstacles:
+        own_gap, nearest_slots = jax.lax.top_k(-own_gap, config.nearby_obstacles)
         own_gap = -own_gap
+        nearest_ids = nearest_slots if near is None else jnp.take_along_axis(
+            indices, nearest_slots, axis=1)
         gaps = jax.vmap(signed_distance_to_obstacles)(
             flat, jax.tree.map(lambda leaf: leaf[nearest_ids], obstacles))
+        gaps = jnp.where(jnp.isinf(own_gap)[:, None, :], jnp.inf, gaps)  # unlisted slots
     else:
         gaps = signed_distance_to_obstacles(flat.reshape(-1, 2), obstacles).reshape(
             *flat.shape[:2], -1)

@@ -90,7 +90,7 @@ def build_graph(state: EnvState, params: WorldParams,
     receiver = edge_embedding(agents)
     edge_dim = receiver.shape[1]
     neighbours = nearest_neighbours(positions, params.sensing_radius, n_neighbours,
-                                    params.area_size, cell_radius=params.neighbour_cell_radius)
+                                    params.area_size, cell_radius=params.search_cell_radius)
     senders = jax.lax.stop_gradient(receiver) if frozen_neighbours else receiver
     neighbour_features = senders[neighbours.indices] - receiver[:, None, :]
 

@@ -51,7 +51,7 @@ def nearest_neighbours(positions: Array, radius: float, k: int, area_size: float
     `cell_radius` (>= radius; default radius) sizes the cell list's cells. Searches with the
     same positions, k and cell_radius differ only in their last masking step, so under jit
     XLA computes the search once for all of them (the graph, the safety check and the
-    detour's agent check share one this way, WorldParams.neighbour_cell_radius).
+    detour's agent check share one this way, WorldParams.search_cell_radius).
 
     The cell list reads 9 * cell_capacity candidates per agent against N for the dense search,
     so it is used once N exceeds that (288 at the default capacity; on CPU, k = 8, 8 agents per

@@ -85,19 +85,36 @@ def build_obstacle_grid(corners: Array, area_size: float, sensing_radius: float,
                         jnp.any(ends - starts > capacity))
 
 
-def nearby_obstacles(grid: ObstacleGrid, positions: Array, n_obstacles: int
+def first_cells(grid: ObstacleGrid, corners: Array) -> Array:
+    """[M, 2] int32 (column, row): the first cell each obstacle (corners [M, 4, 2]) is listed
+    in, i.e. its bounding box's lowest cell, clipped to the grid as in the table."""
+    low, _ = _covered_cells(corners, grid.cell_side, grid.cell_obstacles.shape[0])
+    return low
+
+
+def nearby_obstacles(grid: ObstacleGrid, positions: Array, n_obstacles: int,
+                     first_cell: Array | None = None, reach_cells: int = 1
                      ) -> tuple[Array, Array]:
-    """(indices [N, 9 capacity], mask) of the obstacles listed in each position's 3 x 3 block of
-    cells (an obstacle may appear more than once; masked slots hold index 0)."""
+    """(indices [N, B^2 capacity], mask) of the obstacles listed in each position's B x B block
+    of cells, B = 2 reach_cells + 1 (masked slots hold index 0): every obstacle within
+    reach_cells cell sides of the position is among them. An obstacle listed in several
+    cells of the block appears once per cell, or, given `first_cell` (first_cells), once: in
+    the first cell of the block that lists it (the block's cells that list an obstacle are
+    those its bounding box covers)."""
     n_cells = grid.cell_obstacles.shape[0]
     cell = jnp.clip(jnp.floor(positions / grid.cell_side), 0, n_cells - 1).astype(jnp.int32)
-    steps = jnp.arange(-1, 2)
-    xs = cell[:, :1] + steps[None, :]  # [N, 3]
+    steps = jnp.arange(-reach_cells, reach_cells + 1)
+    xs = cell[:, :1] + steps[None, :]  # [N, B]
     ys = cell[:, 1:] + steps[None, :]
     inside = ((xs >= 0) & (xs < n_cells))[:, None, :] & ((ys >= 0) & (ys < n_cells))[:, :, None]
     listed = grid.cell_obstacles[jnp.clip(ys, 0, n_cells - 1)[:, :, None],
-                                 jnp.clip(xs, 0, n_cells - 1)[:, None, :]]  # [N, 3, 3, C]
+                                 jnp.clip(xs, 0, n_cells - 1)[:, None, :]]  # [N, B, B, C]
     mask = inside[..., None] & (listed < n_obstacles)
+    if first_cell is not None:
+        low = first_cell[jnp.where(mask, listed, 0)]  # [N, B, B, C, 2]
+        first_x = jnp.maximum(low[..., 0], jnp.maximum(xs[:, 0], 0)[:, None, None, None])
+        first_y = jnp.maximum(low[..., 1], jnp.maximum(ys[:, 0], 0)[:, None, None, None])
+        mask &= (first_x == xs[:, None, :, None]) & (first_y == ys[:, :, None, None])
     flat = lambda x: x.reshape(x.shape[0], -1)
     return flat(jnp.where(mask, listed, 0)), flat(mask)
 

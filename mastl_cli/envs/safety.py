@@ -20,7 +20,7 @@ def min_agent_distance(state: EnvState, params: WorldParams) -> Array:
     # both; the nearest is its first slot
     nearest = nearest_neighbours(state.agents[:, :2], params.sensing_radius,
                                  params.max_neighbours, params.area_size,
-                                 cell_radius=params.neighbour_cell_radius)
+                                 cell_radius=params.search_cell_radius)
     return nearest.distances[:, 0]
 
 

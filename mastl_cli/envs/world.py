@@ -66,11 +66,11 @@ class WorldParams:
                 f"got {self.obstacle_side_range}.")
 
     @property
-    def neighbour_cell_radius(self) -> float:
-        """Cell size of the agents' neighbour search (envs.neighbours): the graph's sensing
-        radius and the reach of the detour's check for agents near a stalled agent's path
-        (sensing radius + 2r + DETOUR_AGENT_CLEARANCE, control.detour), so that one search
-        serves both."""
+    def search_cell_radius(self) -> float:
+        """Least cell side of the agents' neighbour search (envs.neighbours): the graph needs
+        the sensing radius, the detour's check of a stalled agent's path (control.detour)
+        agents within sensing radius + 2r + DETOUR_AGENT_CLEARANCE. With one cell size the
+        graph, the safety check and the detour share one search."""
         return self.sensing_radius + 2 * self.agent_radius + DETOUR_AGENT_CLEARANCE
 
     @property
