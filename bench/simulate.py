@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Closed-loop speed: agent-steps per second with a controller.
 
-    python bench/simulate.py [--env si] [--controller nominal] [--agents 8 32 128 512 1024]
+    python bench/simulate.py [--env si] [--controller nominal ...] [--agents 8 32 128 512 1024]
                              [--seeds 1 30] [--obstacles none scaled] [--interval K]
                              [--csv OUT.csv]
 
@@ -48,7 +48,7 @@ def episodes(env, params, n_agents: int, n_seeds: int):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="si")
-    parser.add_argument("--controller", default="nominal", choices=CONTROLLERS)
+    parser.add_argument("--controller", nargs="+", default=["nominal"], choices=CONTROLLERS)
     parser.add_argument("--obstacles", nargs="+", default=["none"], choices=["none", "scaled"])
     parser.add_argument("--interval", type=int, default=INTERVAL, help="k, steps per waypoint")
     parser.add_argument("--agents", type=int, nargs="+", default=[8, 32, 128, 512, 1024])
@@ -57,19 +57,21 @@ def main() -> None:
     parser.add_argument("--csv", metavar="OUT.csv", help="also write the table as CSV")
     args = parser.parse_args()
     env = get_env(args.env)
-    controller, weights, kind = resolve_controller(args.controller, env)
     config = FollowConfig()
     run_steps = config.horizon(PLAN_LENGTH, args.interval) + 1
-    print(f"env {args.env}, {kind}, {run_steps} steps per episode, {jax.device_count()} "
+    print(f"env {args.env}, {run_steps} steps per episode, {jax.device_count()} "
           f"device(s): {jax.devices()[0].device_kind}", file=sys.stderr)
     header = ["controller", "obstacles", "N", "seeds", "area", "wall (s)", "agent-steps/s",
               "us per agent-step"]
     rows = []
-    for obstacles in args.obstacles:
-        for n_seeds in args.seeds:
-            for n_agents in args.agents:
-                rows.append(measure(env, controller, weights, kind, config, args.interval,
-                                    obstacles, n_agents, n_seeds, run_steps, args.repeats))
+    for name in args.controller:
+        controller, weights, kind = resolve_controller(name, env)
+        for obstacles in args.obstacles:
+            for n_seeds in args.seeds:
+                for n_agents in args.agents:
+                    rows.append(measure(env, controller, weights, kind, config, args.interval,
+                                        obstacles, n_agents, n_seeds, run_steps,
+                                        args.repeats))
     print(markdown(header, rows), end="")
     if args.csv:
         write_csv(args.csv, header, rows)

@@ -284,7 +284,7 @@ def test_batched_controller_skips_only_masked_neighbour_slots(n_obstacles):
         jnp.array([[1.0, 1.0], [1.1, 1.0], [1.0, 1.1], [0.9, 1.0], [1.0, 0.9], [1.1, 1.1]]))
     states = states._replace(agents=agents)
     controller = GcbfController(env)
-    batched = controller.with_episode_axis("episodes")
+    batched = controller.for_rollouts("episodes")
     each = jax.jit(jax.vmap(lambda s: controller(weights, s, params)))(states)
     together = jax.jit(jax.vmap(lambda s: batched(weights, s, params), axis_name="episodes"))
     np.testing.assert_allclose(together(states), each, rtol=1e-5, atol=1e-6)

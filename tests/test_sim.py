@@ -191,6 +191,26 @@ def test_rollout_is_deterministic_and_vmaps_over_seeds():
     np.testing.assert_allclose(alone.records.agents[0], first.records.agents[2], atol=1e-5)
 
 
+def test_gcbf_rollouts_alone_and_in_a_batch_agree():
+    # a batch of one runs without vmap, and the policy cuts masked neighbour slots by the
+    # batch's busiest agent: neither may change what an episode does
+    from mastl_cli.control import resolve_controller
+
+    env = get_env("dubins")
+    params = dataclasses.replace(env.params, area_size=2.0)
+    keys = jax.random.split(jax.random.PRNGKey(5), 3)
+    starts = jax.vmap(lambda key: env.reset(key, params, 12))(keys)
+    waypoints = jnp.broadcast_to(starts.goals[:, :, None, :], (3, 12, 3, 2))
+    controller, weights, _ = resolve_controller("gcbf+", env)
+    config = FollowConfig(chunk=64, horizon_factor=1)
+    batch = simulate(env, params, starts, waypoints, 10, controller, weights, config, True)
+    for episode in range(3):
+        alone = simulate(env, params, jax.tree.map(lambda a: a[episode:episode + 1], starts),
+                         waypoints[episode:episode + 1], 10, controller, weights, config, True)
+        np.testing.assert_allclose(alone.records.agents[0], batch.records.agents[episode],
+                                   atol=1e-4)
+
+
 def test_finished_agents_stop():
     env = get_env("di")
     waypoints = np.array([[[1.0, 1.0], [1.2, 1.0]]])

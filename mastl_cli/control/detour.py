@@ -150,10 +150,11 @@ def detour_goals(state: EnvState, params: WorldParams,
     return jnp.where(turn[:, None], sub_goal, state.goals)
 
 
-def with_episode_axis(controller: Callable, episode_axis: str) -> Callable:
-    """`controller` told that it runs vmapped over episodes along the axis named
-    `episode_axis` (the kinds that use it: GcbfController); others are returned as they are."""
-    told = getattr(controller, "with_episode_axis", None)
+def for_rollouts(controller: Callable, episode_axis: str | None) -> Callable:
+    """`controller` told that it runs in closed-loop rollouts vmapped over episodes along the
+    axis named `episode_axis`, or on one episode, not vmapped, where it is None (the kinds
+    that use it: GcbfController); others are returned as they are."""
+    told = getattr(controller, "for_rollouts", None)
     return controller if told is None else told(episode_axis)
 
 
@@ -172,8 +173,8 @@ class Detouring:
     def env(self):
         return self.inner.env
 
-    def with_episode_axis(self, episode_axis: str) -> Detouring:
-        return Detouring(with_episode_axis(self.inner, episode_axis), self.config)
+    def for_rollouts(self, episode_axis: str | None) -> Detouring:
+        return Detouring(for_rollouts(self.inner, episode_axis), self.config)
 
     def __call__(self, weights, state: EnvState, params: WorldParams) -> Array:
         # every env's edge features are [x, y] or [x, y, vx, vy] (mastl_cli.envs)

@@ -89,15 +89,18 @@ NEIGHBOUR_SLOT_OPTIONS = (1, 2, 4)
 
 
 def fewest_neighbour_slots(actions: Callable[[Graph], Array], graph: Graph,
-                           episode_axis: str) -> Array:
+                           episode_axis: str | None) -> Array:
     """actions(graph) on the graph cut to the fewest neighbour slots of NEIGHBOUR_SLOT_OPTIONS
     (or all) that hold every agent's neighbours in every episode of the vmapped axis
-    `episode_axis`: the same actions (Graph.with_neighbour_slots), for a fraction of the
-    GNN's work where agents are sparse. The bound is taken over all episodes so that the
-    choice is one branch for the batch; per episode, vmap would compute every branch."""
+    `episode_axis` (None: one episode, not vmapped): the same actions
+    (Graph.with_neighbour_slots), for a fraction of the GNN's work where agents are sparse.
+    The bound is taken over all episodes so that the choice is one branch for the batch;
+    per episode, vmap would compute every branch."""
     slots = graph.neighbour_indices.shape[1]
     options = sorted({k for k in NEIGHBOUR_SLOT_OPTIONS if k < slots} | {slots})
-    busiest = jax.lax.pmax(jnp.max(jnp.sum(graph.neighbour_mask, axis=1)), episode_axis)
+    busiest = jnp.max(jnp.sum(graph.neighbour_mask, axis=1))
+    if episode_axis is not None:
+        busiest = jax.lax.pmax(busiest, episode_axis)
     branch = jnp.searchsorted(jnp.asarray(options), busiest)  # first option >= busiest
     return jax.lax.switch(branch, [partial(lambda k, g: actions(g.with_neighbour_slots(k)), k)
                                    for k in options], graph)
@@ -107,21 +110,24 @@ def fewest_neighbour_slots(actions: Callable[[Graph], Array], graph: Graph,
 class GcbfController:
     """The learned safe controller behind the controller interface (weights passed apart).
 
-    episode_axis: the name of a vmapped axis over episodes the controller runs under (set by
-    batched rollouts through with_episode_axis); with it, the policy skips neighbour slots
-    that are masked in every episode (fewest_neighbour_slots)."""
+    Rollouts (for_rollouts) set `cut_slots`: the policy then skips the neighbour slots that are
+    masked in every episode (fewest_neighbour_slots), the episodes being vmapped along the
+    axis named `episode_axis`, or one episode, not vmapped, where it is None. Elsewhere (under
+    a vmap the controller is not told of, as in planner training) the cut would cost more
+    than it saves."""
 
     env: Env
     name: str = "gcbf+"
+    cut_slots: bool = False
     episode_axis: str | None = None
 
-    def with_episode_axis(self, episode_axis: str) -> GcbfController:
-        return dataclasses.replace(self, episode_axis=episode_axis)
+    def for_rollouts(self, episode_axis: str | None) -> GcbfController:
+        return dataclasses.replace(self, cut_slots=True, episode_axis=episode_axis)
 
     def __call__(self, weights, state: EnvState, params: WorldParams) -> Array:
         graph = self.env.graph(state, params)
         actions = lambda g: gcbf_actions(weights, state, g, self.env, params)
-        if self.episode_axis is None:
+        if not self.cut_slots:
             return actions(graph)
         return fewest_neighbour_slots(actions, graph, self.episode_axis)
 

@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from mastl_cli.control.detour import with_episode_axis
+from mastl_cli.control.detour import for_rollouts
 from mastl_cli.envs import (
     Env,
     EnvState,
@@ -36,7 +36,7 @@ from mastl_cli.envs.geometry import squared_norm
 from mastl_cli.errors import MastlError
 
 FINISHED_AGENTS = ("yield", "stop")
-EPISODE_AXIS = "episodes"  # the vmapped axis of a batch of rollouts (control.with_episode_axis)
+EPISODE_AXIS = "episodes"  # the vmapped axis of a batch of rollouts (control.for_rollouts)
 
 
 @dataclass(frozen=True)
@@ -130,9 +130,7 @@ def follow_step(state: FollowerState, waypoints: Array, weights, *, env: Env,
                                    "goal_radius", "finished_agents", "steps", "record"))
 def _run_chunk(state, waypoints, weights, *, env, params, controller, interval, horizon,
                goal_radius, finished_agents, steps, record):
-    controller = with_episode_axis(controller, EPISODE_AXIS)
-
-    def one_episode(episode_state, episode_waypoints):
+    def one_episode(controller, episode_state, episode_waypoints):
         def body(carry, _):
             carry, out = follow_step(carry, episode_waypoints, weights, env=env, params=params,
                                      controller=controller, interval=interval,
@@ -142,7 +140,20 @@ def _run_chunk(state, waypoints, weights, *, env, params, controller, interval, 
 
         return jax.lax.scan(body, episode_state, None, length=steps)
 
-    return jax.vmap(one_episode, axis_name=EPISODE_AXIS)(state, waypoints)
+    return map_episodes(one_episode, controller, state, waypoints)
+
+
+def map_episodes(one_episode: Callable, controller: Callable, *batches):
+    """one_episode(controller, *episode) over the leading (episode) axis of `batches`, the
+    controller told it runs in rollouts (control.for_rollouts). A batch of one runs without
+    vmap: vmapped over a single episode, the GCBF+ step's gathers and matrix products took up
+    to 3x longer (N = 1024)."""
+    if jax.tree.leaves(batches)[0].shape[0] == 1:
+        episode = jax.tree.map(lambda a: a[0], batches)
+        out = one_episode(for_rollouts(controller, None), *episode)
+        return jax.tree.map(lambda a: a[None], out)
+    return jax.vmap(partial(one_episode, for_rollouts(controller, EPISODE_AXIS)),
+                    axis_name=EPISODE_AXIS)(*batches)
 
 
 class Rollout(NamedTuple):

@@ -27,7 +27,6 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from mastl_cli.control.detour import with_episode_axis
 from mastl_cli.envs import (
     GOAL_REGION_CENTRES,
     GOAL_REGION_SIDE,
@@ -40,7 +39,7 @@ from mastl_cli.envs import (
     min_obstacle_distance,
 )
 from mastl_cli.envs.geometry import squared_norm
-from mastl_cli.sim.closed_loop import EPISODE_AXIS
+from mastl_cli.sim.closed_loop import map_episodes
 
 # Episodes are at least as long as the GCBF+ paper's test (1024 steps), and in a larger area
 # last this many times the steps needed to cross the farthest start-goal distance at the speed
@@ -119,18 +118,16 @@ def _tally_step(tally: Tally, state: EnvState, moved: EnvState, params: WorldPar
 @partial(jax.jit, static_argnames=("env", "params", "controller", "steps", "config"))
 def _advance(states: EnvState, tally: Tally, weights, *, env, params, controller, steps,
              config):
-    batched = with_episode_axis(controller, EPISODE_AXIS)
-
-    def one_episode(state, tally):
+    def one_episode(controller, state, tally):
         def body(carry, _):
             state, tally = carry
-            moved = env.step(state, batched(weights, state, params), params)
+            moved = env.step(state, controller(weights, state, params), params)
             return (moved, _tally_step(tally, state, moved, params, config)), None
 
         (state, tally), _ = jax.lax.scan(body, (state, tally), None, length=steps)
         return state, tally
 
-    return jax.vmap(one_episode, axis_name=EPISODE_AXIS)(states, tally)
+    return map_episodes(one_episode, controller, states, tally)
 
 
 def goal_reaching(env: Env, params: WorldParams, n_agents: int, seeds: Array,
