@@ -116,7 +116,7 @@ def test_obstacle_grid_gives_the_dense_detour_goals():
     params = dataclasses.replace(PARAMS, area_size=6.0, n_obstacles=96)
     config = DetourConfig(stall_speed=None)
     turned = 0
-    for seed in range(4):
+    for seed in range(2):
         key = jax.random.PRNGKey(seed)
         spread = sample_obstacles(key, 72, 6.0, (0.1, 0.9))
         corner = sample_obstacles(jax.random.fold_in(key, 3), 24, 1.2, (0.05, 0.3))

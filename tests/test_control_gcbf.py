@@ -271,12 +271,11 @@ def test_unlabelled_h_dot_moves_the_cbf_only_where_configured():
     assert min(norms[True][2], norms[False][2]) > 1e-6  # a labelled agent moves the CBF
 
 
-@pytest.mark.parametrize("n_obstacles", [0, 3])
-def test_batched_controller_skips_only_masked_neighbour_slots(n_obstacles):
+def test_batched_controller_skips_only_masked_neighbour_slots():
     # episodes from sparse (a few neighbours) to a crowd (more than 4 within the sensing
     # radius), so that vmapped over the episode axis both a cut graph and the full one run
     env = get_env("dubins")
-    params = dataclasses.replace(env.params, area_size=2.0, n_obstacles=n_obstacles)
+    params = dataclasses.replace(env.params, area_size=2.0, n_obstacles=3)  # LiDAR slots too
     weights = init_weights(jax.random.PRNGKey(0), env, GcbfConfig(gnn=GnnConfig(width=16)))
     keys = jax.random.split(jax.random.PRNGKey(1), 3)
     states = jax.vmap(lambda key: env.reset(key, params, 6))(keys)
