@@ -127,6 +127,9 @@ def _k_smallest(gaps_sq: Array, k: int) -> tuple[Array, Array]:
     # top_k needs at least k columns; the padding is inf, so never within the radius.
     padding = max(k - gaps_sq.shape[1], 0)
     gaps_sq = jnp.pad(gaps_sq, ((0, 0), (0, padding)), constant_values=jnp.inf)
+    if k == 1:  # as top_k's (the first of equal ones), several times cheaper on the CPU
+        columns = jnp.argmin(gaps_sq, axis=1)[:, None]
+        return jnp.take_along_axis(gaps_sq, columns, axis=1), columns
     negative_gaps_sq, columns = jax.lax.top_k(-gaps_sq, k)
     return -negative_gaps_sq, columns
 

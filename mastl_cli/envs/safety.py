@@ -16,11 +16,10 @@ def min_agent_distance(state: EnvState, params: WorldParams) -> Array:
     """[N] centre distance from each agent to its nearest other agent where it is below
     `params.sensing_radius`, inf otherwise (found by the graph's neighbour search, linear in N
     for large teams; safety only asks whether it is below 2r)."""
-    # the graph's own search (same radius and k), so that under jit XLA computes it once for
-    # both; the nearest is its first slot
-    nearest = nearest_neighbours(state.agents[:, :2], params.sensing_radius,
-                                 params.max_neighbours, params.area_size,
-                                 cell_radius=params.search_cell_radius)
+    # on the graph's grid (search_cell_radius), so that under jit XLA gathers the candidates
+    # and their distances once for both
+    nearest = nearest_neighbours(state.agents[:, :2], params.sensing_radius, 1,
+                                 params.area_size, cell_radius=params.search_cell_radius)
     return nearest.distances[:, 0]
 
 
