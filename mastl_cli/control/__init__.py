@@ -14,7 +14,7 @@ learned CBF keeps a stalled agent about four radii from its neighbours, and in t
 
 from pathlib import Path
 
-from mastl_cli.control.detour import DetourConfig, Detouring
+from mastl_cli.control.detour import DetourConfig, Detouring, for_rollouts
 from mastl_cli.control.nominal import NominalController
 from mastl_cli.envs import Env
 from mastl_cli.envs.world import DETOUR_AGENT_CLEARANCE
@@ -90,4 +90,4 @@ def resolve_controller(kind: str | None, env: Env, checkpoint: Path | None = Non
 
 
 __all__ = ["AGENT_CLEARANCE", "CONTROLLERS", "NominalController", "detour_default",
-           "get_controller", "resolve_controller"]
+           "for_rollouts", "get_controller", "resolve_controller"]

@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from mastl_cli.control.detour import for_rollouts
+from mastl_cli.control import for_rollouts
 from mastl_cli.envs import (
     Env,
     EnvState,
