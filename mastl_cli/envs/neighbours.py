@@ -61,8 +61,7 @@ def nearest_neighbours(positions: Array, radius: float, k: int, area_size: float
     lists candidates.
     """
     n_agents = positions.shape[0]
-    cell_radius = radius if cell_radius is None else max(cell_radius, radius)
-    cells_per_side = grid_cells_per_side(cell_radius, area_size)
+    cells_per_side = _cells_per_side(radius, cell_radius, area_size)
     sparse_enough = 4 * n_agents <= cell_capacity * cells_per_side**2
     if n_agents > 9 * cell_capacity and sparse_enough:
         return nearest_neighbours_cell_list(positions, radius, k, area_size, cell_capacity,
@@ -86,8 +85,7 @@ def nearest_neighbours_cell_list(positions: Array, radius: float, k: int, area_s
     in the border cells, which keeps the search exact for them too (clipping never moves two
     points apart). See the module docstring for when candidates are dropped."""
     n_agents = positions.shape[0]
-    cells_per_side = grid_cells_per_side(radius if cell_radius is None
-                                         else max(cell_radius, radius), area_size)
+    cells_per_side = _cells_per_side(radius, cell_radius, area_size)
     cell_side = area_size / cells_per_side
     cell_xy = jnp.clip(jnp.floor(positions / cell_side), 0, cells_per_side - 1).astype(jnp.int32)
     column, row = cell_xy[:, 0], cell_xy[:, 1]
@@ -114,6 +112,12 @@ def nearest_neighbours_cell_list(positions: Array, radius: float, k: int, area_s
     nearest_sq, columns = _k_smallest(jnp.where(filled, gaps_sq, jnp.inf), k)
     return _within_radius(nearest_sq, order[jnp.take_along_axis(sorted_slots, columns, axis=1)],
                           radius)
+
+
+def _cells_per_side(radius: float, cell_radius: float | None, area_size: float) -> int:
+    """The search grid's cells per side: cells at least `radius` and `cell_radius` wide."""
+    return grid_cells_per_side(radius if cell_radius is None else max(cell_radius, radius),
+                               area_size)
 
 
 def grid_cells_per_side(radius: float, area_size: float) -> int:
