@@ -17,10 +17,12 @@ from mastl_cli.planning.episodes import planning_episode, planning_episodes, pla
 from mastl_cli.planning.losses import (
     LossContext,
     achievability,
+    crowding,
     entry_points,
     length_term,
     parking,
     planner_loss,
+    realized_times,
     separation,
     trace_robustness,
     workspace_bounds,
@@ -134,6 +136,37 @@ def test_separation_window_matches_a_loop_over_agent_pairs_and_times(window):
                         expected += max(0.6 - gap, 0.0) ** 2
     np.testing.assert_allclose(separation(jnp.asarray(plan), 0.6, window),
                                expected / (2 * 4 * 6), rtol=1e-5)
+
+
+def test_realized_times_keep_reach_steps_and_extrapolate_the_rest_by_the_interval():
+    reach = jnp.asarray([[12, 30, -1, -1], [-1, -1, -1, -1], [5, -1, 40, -1]], jnp.int32)
+    np.testing.assert_array_equal(realized_times(reach, 10),
+                                  [[12, 30, 40, 50], [10, 20, 30, 40], [5, 15, 40, 50]])
+    batched = realized_times(jnp.stack([reach, reach[::-1]]), 10)  # any leading axes
+    np.testing.assert_array_equal(batched[1], realized_times(reach[::-1], 10))
+
+
+@pytest.mark.parametrize("window", [0.0, 15.0, 1e9])
+def test_crowding_matches_a_loop_over_waypoint_pairs_reached_close_in_time(window):
+    rng = np.random.default_rng(5)
+    plan = rng.uniform(0.0, 1.0, (4, 5, 2))
+    times = rng.integers(0, 60, (4, 5)).astype(np.float32)
+    times[1, 2] = times[0, 3]  # an exact tie counts at window 0
+    expected = 0.0
+    for i in range(4):
+        for j in range(4):
+            for t in range(5):
+                for u in range(5):
+                    if i != j and abs(times[i, t] - times[j, u]) <= window:
+                        gap = np.linalg.norm(plan[i, t] - plan[j, u])
+                        expected += max(0.7 - gap, 0.0) ** 2
+    value = crowding(jnp.asarray(plan), jnp.asarray(times), 0.7, window)
+    np.testing.assert_allclose(value, expected / (2 * 4 * 5), rtol=1e-5)
+    assert expected > 0
+    # its gradient moves waypoints only: finite, and zero for a waypoint nobody is near
+    far = jnp.asarray(plan).at[2, 4].set(jnp.asarray([50.0, 50.0]))
+    grad = jax.grad(lambda p: crowding(p, jnp.asarray(times), 0.7, window))(far)
+    assert bool(jnp.all(jnp.isfinite(grad))) and float(jnp.abs(grad[2, 4]).max()) == 0.0
 
 
 def _walked_entry_points(start, waypoints, radius, stride=1e-4):
@@ -365,6 +398,47 @@ def test_extra_agent_counts_add_their_loss_with_as_many_agents_in_all(spec):
     assert abs(float(crowd.total) - float(main.total)) > 1e-3  # the two batches differ
     with pytest.raises(MastlError, match="agent count"):
         PlannerTrainConfig(also_n_agents=(0,))
+
+
+@pytest.mark.slow
+def test_crowding_rolls_out_crowd_episodes_and_scores_their_realized_times(spec):
+    from mastl_cli.planning.train_planner import PlannerTrainState
+
+    env = get_env("si")
+    controller, controller_weights = get_controller("nominal", env)
+    planner = PlannerConfig(kind="ode")
+    config = PlannerTrainConfig(n_agents=3, batch_size=2, steps=10, lambda_crowd=5.0,
+                                crowd_distance=2.0, crowd_agents=5, crowd_episodes=2,
+                                crowd_every=3, crowd_horizon=1.0)
+    trainer = make_train(env, spec, planner, config, controller, controller_weights)
+    state = trainer.init()
+    after_one, metrics = trainer.iterate(state)
+    starts, times = after_one.crowd_starts, after_one.crowd_times
+    assert starts.agents.shape[:2] == (2, 5) and times.shape == (2, 5, 5)
+    # brute force: the same episodes planned by the weights of step 0 and followed by simulate
+    waypoints = jax.vmap(lambda s: plan_waypoints(state.weights, s, env, trainer.params,
+                                                  planner, 4))(starts)
+    rollout = simulate(env, trainer.params, starts, waypoints, 5, controller,
+                       controller_weights, FollowConfig(horizon_factor=1, chunk=21))
+    reach = rollout.final.reach_step
+    assert 0 < int(jnp.sum(reach < 0)) < reach.size  # some reached, some extrapolated
+    np.testing.assert_array_equal(times, realized_times(reach, 5))
+    expected = np.mean([float(crowding(waypoints[e], times[e], 2.0, 5.0)) for e in range(2)])
+    np.testing.assert_allclose(float(metrics["crowding"]), expected, rtol=1e-5)
+    without = make_train(env, spec, planner, dataclasses.replace(config, lambda_crowd=0.0),
+                         controller, controller_weights)
+    plain_state, plain = without.iterate(without.init())
+    np.testing.assert_allclose(float(metrics["loss"]), float(plain["loss"]) + 5.0 * expected,
+                               rtol=1e-5)
+    assert plain_state.crowd_starts is None and float(plain["crowding"]) == 0.0
+    # the episodes are kept until the next rollout (every 3 steps)
+    after_two = trainer.iterate(after_one)[0]
+    np.testing.assert_array_equal(after_two.crowd_starts.agents, starts.agents)
+    after_four = trainer.iterate(trainer.iterate(after_two)[0])[0]
+    assert not np.array_equal(after_four.crowd_starts.agents, starts.agents)
+    assert isinstance(after_four, PlannerTrainState)
+    with pytest.raises(MastlError, match="crowd_every"):
+        PlannerTrainConfig(crowd_every=0)
 
 
 @pytest.mark.slow

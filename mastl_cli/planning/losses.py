@@ -25,6 +25,7 @@ from jax import Array
 
 from mastl_cli.dsl import spec as s
 from mastl_cli.envs import Env, EnvState, WorldParams
+from mastl_cli.envs.geometry import squared_norm
 from mastl_cli.stl import CompiledSpec
 
 ACHIEVABILITY = ("paper", "code", "none")
@@ -138,6 +139,36 @@ def parking(waypoints: Array, distance: float) -> Array:
     n_agents, n_times = waypoints.shape[:2]
     offsets = waypoints[:, None, -1:] - waypoints[None, :, :]
     return _closeness(offsets, distance) / (n_agents * n_times)
+
+
+def realized_times(reach_step: Array, interval: int) -> Array:
+    """The step [..., T+1] (float) at which a rollout reached each waypoint, from its
+    reach steps [..., T+1] (-1: not reached): a waypoint not reached is put `interval` steps
+    per waypoint after the last one that was (after step 0 if none was)."""
+    index = jnp.arange(reach_step.shape[-1])
+    reached = reach_step >= 0
+    last = jax.lax.cummax(jnp.where(reached, index, -1), axis=reach_step.ndim - 1)
+    last_step = jnp.where(last >= 0, jnp.take_along_axis(reach_step, jnp.maximum(last, 0),
+                                                         axis=-1), 0)
+    return jnp.where(reached, reach_step, last_step + interval * (index - last)).astype(
+        jnp.float32)
+
+
+def crowding(waypoints: Array, times: Array, distance: float, window: float) -> Array:
+    """Crowding of one episode's plan [N, T+1, 2] as the closed loop meets it: sum over pairs
+    of waypoints of different agents that a rollout reached within `window` steps of each
+    other (`times` [N, T+1], realized_times) of relu(distance - gap)^2, over 2 N (T+1).
+    Separation compares equal plan times; followers run late by different amounts, and where
+    they bunch up in a goal region the safe controller fails (bench/notes/2026-12-18-*)."""
+    n_agents, n_times = waypoints.shape[:2]
+    points = waypoints.reshape(n_agents * n_times, 2)
+    steps = times.reshape(n_agents * n_times)
+    agent = jnp.repeat(jnp.arange(n_agents), n_times)
+    gaps = jnp.sqrt(squared_norm(points[:, None] - points[None]) + 1e-8)  # smooth at 0
+    counted = (jnp.abs(steps[:, None] - steps[None]) <= window) & (agent[:, None]
+                                                                  != agent[None])
+    return jnp.sum(jnp.where(counted, jax.nn.relu(distance - gaps) ** 2, 0.0)) / (
+        2 * n_agents * n_times)
 
 
 def workspace_bounds(spec: s.Spec, area_size: float) -> tuple[tuple[float, float],

@@ -44,6 +44,19 @@ class PlannerTrainConfig:
     # between these fractions of the steps like the separation
     lambda_length: float = 0.0
     length_ramp: tuple[float, float] = (0.0, 0.0)
+    # crowding as the closed loop meets the plans (losses.crowding; 0: off): every
+    # crowd_every steps, crowd_episodes episodes of crowd_agents agents are planned and
+    # rolled out through the controller for crowd_horizon k T steps (simulate's
+    # horizon_factor); until the next rollout, waypoints of theirs that were reached within
+    # crowd_window intervals (k steps) of each other are kept crowd_distance apart
+    lambda_crowd: float = 0.0
+    crowd_distance: float = 0.5
+    crowd_window: float = 1.0
+    crowd_every: int = 10
+    crowd_agents: int = 32
+    crowd_episodes: int = 4
+    crowd_horizon: float = 2.0
+    crowd_ramp: tuple[float, float] = (0.0, 0.0)
     robustness_target: float | None = 0.45  # robustness counts up to this (a hinge)
     # the plan's own robustness also counts, up to this second hinge (None: off); see
     # losses.planner_loss
@@ -73,6 +86,7 @@ class PlannerTrainConfig:
                              f"{', '.join(SMOOTH_OPERATORS)}")
         object.__setattr__(self, "separation_ramp", tuple(self.separation_ramp))  # from JSON
         object.__setattr__(self, "length_ramp", tuple(self.length_ramp))
+        object.__setattr__(self, "crowd_ramp", tuple(self.crowd_ramp))
         object.__setattr__(self, "also_n_agents", tuple(self.also_n_agents))
         if self.separation_window < 0:
             raise MastlError(f"separation_window must be >= 0, got {self.separation_window}")
@@ -83,12 +97,16 @@ class PlannerTrainConfig:
         if self.plan_robustness_target is not None and not self.plan_robustness_target > 0:
             raise MastlError(f"the plan robustness target must be positive, got "
                              f"{self.plan_robustness_target}")
-        for name in ("separation_ramp", "length_ramp"):
+        if min(self.crowd_every, self.crowd_agents, self.crowd_episodes) < 1 or not (
+                self.crowd_window >= 0 and self.crowd_horizon > 0):
+            raise MastlError("crowd_every, crowd_agents and crowd_episodes must be >= 1, "
+                             "crowd_window >= 0 and crowd_horizon > 0")
+        for name in ("separation_ramp", "length_ramp", "crowd_ramp"):
             start, end = getattr(self, name)
             if not 0 <= start <= end <= 1:
                 raise MastlError(f"{name} must satisfy 0 <= start <= end <= 1, got {start} "
                                  f"and {end}")
-        weights = {term.weight for term in TERMS.values()}
+        weights = {term.weight for term in TERMS.values()} | {"lambda_crowd"}
         negative = sorted(name for name in weights if getattr(self, name) < 0)
         if negative:
             raise MastlError(f"loss weights must be >= 0; {negative[0]} is "

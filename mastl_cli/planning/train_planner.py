@@ -9,6 +9,7 @@ so a checkpoint of it resumes bit-for-bit.
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 from typing import Callable, NamedTuple
 
@@ -18,7 +19,7 @@ import optax
 from jax import Array
 
 from mastl_cli.dsl.spec import Spec
-from mastl_cli.envs import Env, EnvState, WorldParams
+from mastl_cli.envs import Env, EnvState, WorldParams, attach_obstacle_grid
 from mastl_cli.io.checkpoint import (
     CheckpointError,
     load_checkpoint,
@@ -40,9 +41,17 @@ from mastl_cli.planning.checkpoints import (
     network_metadata,
     spec_metadata,
 )
-from mastl_cli.planning.losses import LossContext, planner_loss, workspace_bounds
+from mastl_cli.planning.losses import (
+    LossContext,
+    crowding,
+    planner_loss,
+    ramp_scale,
+    realized_times,
+    workspace_bounds,
+)
 from mastl_cli.planning.planner import PlannerConfig, init_planner, plan_waypoints
 from mastl_cli.planning.train_config import PlannerTrainConfig
+from mastl_cli.sim import follow_batch, start_following
 from mastl_cli.stl import compile_spec
 
 # `mastl train`'s recipe when none is given: the one recipe meant to plan any spec well
@@ -96,6 +105,10 @@ class PlannerTrainState(NamedTuple):
     best_weights: dict
     best_satisfied: Array
     best_iteration: Array
+    # with lambda_crowd: the crowd episodes last rolled out and when each of their waypoints
+    # was reached (None when off, so the state of a run without it is unchanged)
+    crowd_starts: EnvState | None = None
+    crowd_times: Array | None = None
 
 
 class PlannerTrainer(NamedTuple):
@@ -133,13 +146,38 @@ def make_train(env: Env, spec: Spec, planner: PlannerConfig, config: PlannerTrai
     batch_sizes = [max(1, round(config.batch_size * config.n_agents / n)) for n in agent_counts]
     plan = jax.vmap(lambda weights, state: plan_waypoints(weights, state, env, params, planner,
                                                           length), in_axes=(None, 0))
+    crowd = config.lambda_crowd > 0
+
+    def crowd_rollout(key: Array, weights: dict) -> tuple[EnvState, Array]:
+        """Fresh crowd episodes, planned by `weights` and followed in closed loop: (starts,
+        realized_times of their waypoints)."""
+        starts = jax.vmap(lambda k: env.reset(k, params, config.crowd_agents))(
+            jax.random.split(key, config.crowd_episodes))
+        waypoints = jax.lax.stop_gradient(plan(weights, starts))
+        # steps 0..T_h as simulate runs them, T_h = crowd_horizon k T
+        horizon = math.ceil(config.crowd_horizon * spec.plan.interval * length)
+        following = jax.vmap(start_following)(attach_obstacle_grid(starts, params), waypoints)
+        final, _ = follow_batch(following, waypoints, controller_weights, env=env,
+                                params=params, controller=controller,
+                                interval=spec.plan.interval, horizon=horizon,
+                                goal_radius=config.goal_radius, finished_agents="yield",
+                                steps=horizon + 1, record=False)
+        return starts, realized_times(final.reach_step, spec.plan.interval)
+
+    def crowd_key(key: Array) -> Array:
+        # its own stream, so that runs without the term draw exactly what they drew before
+        return jax.random.fold_in(key, 0xC20D)
 
     def init() -> PlannerTrainState:
         weight_key, key = jax.random.split(jax.random.PRNGKey(config.seed))
         weights = init_planner(weight_key, env, planner)
+        crowd_state = (jax.eval_shape(crowd_rollout, crowd_key(key), weights) if crowd
+                       else (None, None))
+        crowd_state = jax.tree.map(lambda leaf: jnp.zeros(leaf.shape, leaf.dtype),
+                                   crowd_state)  # rolled out at the first step
         return PlannerTrainState(weights, optimizer.init(weights), key,
                                  jnp.zeros((), jnp.int32), weights, jnp.asarray(-1.0),
-                                 jnp.zeros((), jnp.int32))
+                                 jnp.zeros((), jnp.int32), *crowd_state)
 
     held_out = held_out_episodes(env, params, config) if config.validate_every else None
 
@@ -162,28 +200,50 @@ def make_train(env: Env, spec: Spec, planner: PlannerConfig, config: PlannerTrai
         loss = planner_loss(waypoints, starts, context, config, progress)
         return loss.total, (loss, waypoints)
 
-    def combined_loss(weights, batches, progress):
-        """Mean of the losses over the agent counts; aux: the main (first) count's."""
+    def crowd_loss(weights, crowd_state, progress):
+        starts, times = crowd_state
+        value = jnp.mean(jax.vmap(lambda plan_, times_: crowding(
+            plan_, times_, config.crowd_distance, config.crowd_window * spec.plan.interval))(
+                plan(weights, starts), times))
+        return config.lambda_crowd * ramp_scale(config.crowd_ramp, progress) * value, value
+
+    def combined_loss(weights, batches, crowd_state, progress):
+        """Mean of the losses over the agent counts, plus the crowding of the crowd episodes;
+        aux: the main (first) count's loss and plans, and the crowding."""
         losses = [loss_fn(weights, starts, progress) for starts in batches]
-        return sum(total for total, _ in losses) / len(losses), losses[0][1]
+        total = sum(total for total, _ in losses) / len(losses)
+        crowding_value = jnp.zeros((), total.dtype)
+        if crowd:
+            weighted, crowding_value = crowd_loss(weights, crowd_state, progress)
+            total = total + weighted
+        return total, (*losses[0][1], crowding_value)
 
     def iterate(state: PlannerTrainState) -> tuple[PlannerTrainState, dict]:
         key, *episode_keys = jax.random.split(state.key, 1 + len(agent_counts))
         batches = [jax.vmap(lambda k, n=n: env.reset(k, params, n))(jax.random.split(ek, b))
                    for n, b, ek in zip(agent_counts, batch_sizes, episode_keys)]
-        (total, (loss, waypoints)), grads = jax.value_and_grad(combined_loss, has_aux=True)(
-            state.weights, batches, state.iteration / config.steps)
+        crowd_state = (state.crowd_starts, state.crowd_times)
+        if crowd:
+            crowd_state = jax.lax.cond(
+                state.iteration % config.crowd_every == 0,
+                lambda: crowd_rollout(crowd_key(state.key), state.weights),
+                lambda: crowd_state)
+        (total, (loss, waypoints, crowding_value)), grads = jax.value_and_grad(
+            combined_loss, has_aux=True)(state.weights, batches, crowd_state,
+                                         state.iteration / config.steps)
         updates, opt_state = optimizer.update(grads, state.opt_state, state.weights)
         exact = compiled.robustness(waypoints)
         zero = jnp.zeros((), total.dtype)
         metrics = {"loss": total, "robustness_smooth": -loss.terms.get("stl", zero),
                    "robustness_exact": jnp.mean(exact), "satisfied": jnp.mean(exact >= 0),
                    **{name: loss.terms.get(name, zero) for name in
-                      ("achievability", "separation", "parking", "workspace", "length")}}
+                      ("achievability", "separation", "parking", "workspace", "length")},
+                   "crowding": crowding_value}
         weights = optax.apply_updates(state.weights, updates)
         best = validated(state, weights, state.iteration + 1)
         metrics["held_out_satisfied"] = best[1]
-        return PlannerTrainState(weights, opt_state, key, state.iteration + 1, *best), metrics
+        return PlannerTrainState(weights, opt_state, key, state.iteration + 1, *best,
+                                 *crowd_state), metrics
 
     return PlannerTrainer(init, jax.jit(iterate), params)
 

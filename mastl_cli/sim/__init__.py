@@ -6,6 +6,7 @@ from mastl_cli.sim.closed_loop import (
                                        FollowerState,
                                        Rollout,
                                        StepRecord,
+                                       follow_batch,
                                        follow_step,
                                        simulate,
                                        start_following,
@@ -13,5 +14,5 @@ from mastl_cli.sim.closed_loop import (
 from mastl_cli.sim.metrics import AgentOutcome, Summary, agent_outcomes, summarize
 
 __all__ = ["AgentOutcome", "FINISHED_AGENTS", "FollowConfig", "FollowerState", "Rollout",
-           "StepRecord", "Summary", "agent_outcomes", "follow_step", "simulate", "start_following",
-           "summarize"]
+           "StepRecord", "Summary", "agent_outcomes", "follow_batch", "follow_step", "simulate",
+           "start_following", "summarize"]

@@ -126,10 +126,11 @@ def follow_step(state: FollowerState, waypoints: Array, weights, *, env: Env,
                          reach_position, unsafe, state.step + 1), record
 
 
-@partial(jax.jit, static_argnames=("env", "params", "controller", "interval", "horizon",
-                                   "goal_radius", "finished_agents", "steps", "record"))
-def _run_chunk(state, waypoints, weights, *, env, params, controller, interval, horizon,
-               goal_radius, finished_agents, steps, record):
+def follow_batch(state, waypoints, weights, *, env, params, controller, interval, horizon,
+                 goal_radius, finished_agents, steps, record):
+    """`steps` steps of follow_step for a batch of episodes (FollowerState [B, ...],
+    waypoints [B, N, T+1, 2]): (state, StepRecord [B, steps, ...] if `record`, else None).
+    Pure, for callers that jit it with more work (a planner's training rollouts)."""
     def one_episode(controller, episode_state, episode_waypoints):
         def body(carry, _):
             carry, out = follow_step(carry, episode_waypoints, weights, env=env, params=params,
@@ -141,6 +142,11 @@ def _run_chunk(state, waypoints, weights, *, env, params, controller, interval, 
         return jax.lax.scan(body, episode_state, None, length=steps)
 
     return map_episodes(one_episode, controller, state, waypoints)
+
+
+_run_chunk = jax.jit(follow_batch, static_argnames=(
+    "env", "params", "controller", "interval", "horizon", "goal_radius", "finished_agents",
+    "steps", "record"))
 
 
 def map_episodes(one_episode: Callable, controller: Callable, *batches):
