@@ -26,7 +26,7 @@ def simulate_command(
         None, "--detour/--no-detour",
         help="Turn stalled gcbf+ and cbf-qp agents whose straight path to the goal is blocked "
              "by an obstacle along its boundary (mastl_cli/control/detour.py; default: on "
-             "for dubins only)."),
+             "for dubins and si)."),
     detour_agents: Optional[bool] = typer.Option(
         None, "--detour-agents/--no-detour-agents",
         help="With the detour, treat other agents as blockers too, so that a stalled agent "

@@ -4,9 +4,12 @@ Kinds: nominal (each env's u_ref, blind to others), cbf-qp (hand-designed pairwi
 gcbf+ (learned; weights from a checkpoint directory), gcbf+qp (the same weights, the policy's
 action filtered at run time by the learned CBF's own condition). The safe kinds can be wrapped
 in `Detouring` (control.detour): it turns a stalled agent whose straight path is blocked by an
-obstacle along the obstacle's boundary. By default only the car is: it cannot sidestep, and
-the detour lifted its goal-reaching success from 0.89 to 0.93 (GCBF+, N = 8, seeds 100-199),
-while the double integrator slides past obstacles by itself and lost with it (0.93 to 0.89).
+obstacle along the obstacle's boundary. By default the car and the single integrator are:
+the car cannot sidestep, and the detour lifted its goal-reaching success from 0.89 to 0.93
+(GCBF+, N = 8, seeds 100-199); the single integrator's GCBF+ stalls at obstacles (N = 8, 100
+seeds: 0.949 to 0.978; N = 128: 0.752 to 0.866; N = 512: 0.660 to 0.791), while the double
+integrator slides past obstacles by itself and lost with it (0.93 to 0.89; N = 128, 3 seeds:
+0.781 to 0.750).
 For the learned kinds the detour also treats other agents as blockers (`detour_agents`): a
 learned CBF keeps a stalled agent about four radii from its neighbours, and in the crowd test
 (goals in the paper's regions) that deadlock is most of what GCBF+ loses (bench/notes).
@@ -22,7 +25,7 @@ from mastl_cli.errors import MastlError
 
 CONTROLLERS = ("nominal", "cbf-qp", "gcbf+", "gcbf+qp")
 LEARNED = ("gcbf+", "gcbf+qp")
-DETOUR_BY_DEFAULT = frozenset({"dubins"})
+DETOUR_BY_DEFAULT = frozenset({"dubins", "si"})
 
 
 def detour_default(env: Env) -> bool:
