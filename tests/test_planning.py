@@ -437,6 +437,20 @@ def test_crowding_rolls_out_crowd_episodes_and_scores_their_realized_times(spec)
     after_four = trainer.iterate(trainer.iterate(after_two)[0])[0]
     assert not np.array_equal(after_four.crowd_starts.agents, starts.agents)
     assert isinstance(after_four, PlannerTrainState)
+    # with a ramp, no rollout while the weight stays 0 until the next one: at steps 0 and 3
+    # of 10 (weight 0 up to step 6), at step 6
+    ramped = make_train(env, spec, planner, dataclasses.replace(config, crowd_ramp=(0.6, 0.8)),
+                        controller, controller_weights)
+    early = ramped.iterate(ramped.init())[0]
+    assert float(jnp.abs(early.crowd_starts.agents).max()) == 0.0
+
+    def at(iteration):
+        return ramped.iterate(early._replace(iteration=jnp.asarray(iteration, jnp.int32)))[0]
+
+    assert float(jnp.abs(at(3).crowd_starts.agents).max()) == 0.0
+    drawn = jax.vmap(lambda k: env.reset(k, trainer.params, 5))(
+        jax.random.split(jax.random.fold_in(early.key, 0xC20D), 2))
+    np.testing.assert_array_equal(at(6).crowd_starts.agents, drawn.agents)
     with pytest.raises(MastlError, match="crowd_every"):
         PlannerTrainConfig(crowd_every=0)
 

@@ -224,8 +224,11 @@ def make_train(env: Env, spec: Spec, planner: PlannerConfig, config: PlannerTrai
                    for n, b, ek in zip(agent_counts, batch_sizes, episode_keys)]
         crowd_state = (state.crowd_starts, state.crowd_times)
         if crowd:
+            # no rollout while the term's ramp holds its weight at 0 until the next one
+            upcoming = ramp_scale(config.crowd_ramp,
+                                  (state.iteration + config.crowd_every) / config.steps)
             crowd_state = jax.lax.cond(
-                state.iteration % config.crowd_every == 0,
+                (state.iteration % config.crowd_every == 0) & (upcoming > 0),
                 lambda: crowd_rollout(crowd_key(state.key), state.weights),
                 lambda: crowd_state)
         (total, (loss, waypoints, crowding_value)), grads = jax.value_and_grad(
