@@ -184,6 +184,9 @@ def test_learned_kinds_detour_round_agents_by_default_and_others_when_asked(tmp_
     assert _with_detour(GcbfController(car), car, None, False).config.agent_clearance is None
     assert isinstance(_with_detour(GcbfController(get_env("di")), get_env("di"), None),
                       GcbfController)  # no detour by default, so no agents either
+    single = get_env("si")  # its GCBF+ stalls at obstacles: it detours (bench/notes)
+    assert _with_detour(GcbfController(single), single, None).config.agent_clearance == (
+        AGENT_CLEARANCE)
     with pytest.raises(MastlError, match="leave out --no-detour"):
         get_controller("cbf-qp", car, detour=False, detour_agents=True)
 
