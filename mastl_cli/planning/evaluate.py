@@ -73,10 +73,14 @@ def plan_cell(spec: Spec, env: Env, params: WorldParams, planner: str, episodes:
     if planner in LEARNED_PLANNERS:
         plan_one, weights = load_learned_planner(spec, env, params, planner, checkpoint,
                                                  refine)
-        waypoints = jax.jit(jax.vmap(plan_one, in_axes=(None, 0)))(weights, episodes)
-        times = tuple(time_warm(plan_one, weights, jax.tree.map(lambda a: a[i], episodes),
-                                repeats=timing_repeats).mean_s for i in range(n_episodes))
-        return CellPlans(np.asarray(waypoints), times, (None,) * n_episodes)
+        # one episode per call, as timed: vmapped over a batch, XLA's float results depend on
+        # the batch's size, and a shard's plans would differ from the whole run's in the last
+        # bits (--shard promises the same files)
+        singles = [jax.tree.map(lambda a, i=i: a[i], episodes) for i in range(n_episodes)]
+        waypoints = np.stack([np.asarray(plan_one(weights, single)) for single in singles])
+        times = tuple(time_warm(plan_one, weights, single, repeats=timing_repeats).mean_s
+                      for single in singles)
+        return CellPlans(waypoints, times, (None,) * n_episodes)
     if planner not in MILP_PLANNERS:
         raise MastlError(f"unknown planner '{planner}'; choose one of "
                          f"{', '.join(ALL_PLANNERS)}")
