@@ -62,6 +62,24 @@ TABLE_COLUMNS = {
     "tab:dubins-ode-ablation": [(metric, planner) for metric in (*RATES, "ttr")
                                 for planner in (None, "ode")],  # None: "percentage change"
 }
+# The appendix tables: rows Spec & Obs & N, then finish, safety, success and TtR of GNN-ODE,
+# ODE and STLPY; Obs 'N' is no obstacles, 'Y' the 8 sampled obstacles.
+APPENDIX_TABLES = {"tab:single-spec-v-n-results": "si", "tab:double-spec-v-n-results": "di",
+                   "tab:dubins-obs-spec-v-n-results": "dubins"}
+APPENDIX_COLUMNS = [(metric, planner) for metric in (*RATES, "ttr")
+                    for planner in ("gnn-ode", "ode", "milp")]
+APPENDIX_ROWS = {  # verbatim
+    ("tab:single-spec-v-n-results", "cover", 8, 16):
+        r"&  & 16 & 96.00 & 98.00 & 91.00 & 100.00 & 100.00 & 97.50 & 96.25 & 97.50 & 91.25 "
+        r"& 1040.65 & 1043.66 & 386.12 \\",
+    ("tab:dubins-obs-spec-v-n-results", "loop", 8, 32):
+        r"&  & 32 & 89.00 & 91.00 & 88.00 & 80.62 & 13.75 & 31.25 & 76.25 & 8.12 & 24.38 "
+        r"& 2138.35 & 4274.29 & 1672.91 \\",
+    ("tab:double-spec-v-n-results", "branch", 0, 8):
+        r"\multirow[t]{6}{*}[-1em]{\STAB{\rotatebox[origin=c]{90}{\footnotesize Branch}}} "
+        r"& \multirow[t]{3}{*}{N} & 8 & 100.00 & 100.00 & 100.00 & 100.00 & 100.00 & 100.00 "
+        r"& 100.00 & 100.00 & 100.00 & 1384.75 & 536.00 & 379.50 \\",
+}
 
 # Rows copied verbatim from mastl-paper.tex, so these checks run without the paper at hand.
 LATEX_ROWS = {
@@ -124,6 +142,65 @@ def test_named_cells_in_mastl_units():
         "tab:rebuttal-finish-safe"
 
 
+def appendix_cells(row: str) -> tuple[str | None, int, dict]:
+    """(Obs flag or None where the row leaves it to the one above, N, {(metric, planner):
+    value in mastl's units}) of an appendix table row."""
+    cells = [cell.strip() for cell in row.split("\\\\")[0].split("&")]
+    flag = re.search(r"\{([NY])\}$", cells[1])
+    values = [re.sub(r"\\textbf\{\s*(.*?)\s*\}", r"\1", cell) for cell in cells[3:]]
+    assert len(values) == len(APPENDIX_COLUMNS)
+    return (flag.group(1) if flag else None, int(cells[2]),
+            {column: in_mastl_units(column[0], text)
+             for column, text in zip(APPENDIX_COLUMNS, values) if text != "-"})
+
+
+@pytest.mark.parametrize("table, spec, obstacles, n", list(APPENDIX_ROWS))
+def test_appendix_cells_equal_the_latex_rows(table, spec, obstacles, n):
+    flag, printed_n, values = appendix_cells(APPENDIX_ROWS[table, spec, obstacles, n])
+    assert printed_n == n and flag in (None, {0: "N", 8: "Y"}[obstacles])
+    cells = load_paper_results(table=table, obstacles=obstacles)
+    env = APPENDIX_TABLES[table]
+    assert {column: cells[spec, env, n, column[1], column[0]].mean for column in values} == \
+        pytest.approx(values, rel=1e-12)
+
+
+@pytest.mark.skipif(not PAPER_TEX.exists(), reason=f"the paper's source {PAPER_TEX} is absent")
+def test_every_appendix_cell_equals_the_tex_file():
+    tex = PAPER_TEX.read_text(encoding="utf-8")
+    spec_names = {"Branch": "branch", "Cover": "cover", "Loop": "loop", "Sequence": "seq"}
+    for table, env in APPENDIX_TABLES.items():
+        label_at = tex.index(f"\\label{{{table}}}")
+        begin = tex.rindex("\\begin{tabular}", 0, label_at)
+        body = tex[begin:tex.index("\\end{tabular}", begin)]
+        expected, spec, obstacles = {0: {}, 8: {}}, None, None
+        for line in body.splitlines():
+            named = re.search(r"\\footnotesize ([A-Za-z.]+)", line)
+            spec = spec_names[named.group(1)] if named else spec
+            if re.match(r"[^&]*&[^&]*&\s*\d+\s*&", line):
+                flag, n, values = appendix_cells(line)
+                obstacles = {"N": 0, "Y": 8}[flag] if flag else obstacles
+                expected[obstacles].update({(spec, env, n, planner, metric): value
+                                            for (metric, planner), value in values.items()})
+        for count, cells in expected.items():
+            assert len(cells) == 4 * 3 * 12, (table, count)  # specs x N x columns
+            loaded = load_paper_results(table=table, obstacles=count)
+            assert {key: value.mean for key, value in loaded.items()} == \
+                pytest.approx(cells, rel=1e-12), (table, count)
+
+
+def test_obstacle_runs_compare_with_the_appendix_and_others_with_nothing():
+    with_obstacles = load_paper_results(obstacles=8)
+    assert with_obstacles["cover", "si", 16, "gnn-ode", "success_rate"] == PaperValue(
+        0.9625, None, "tab:single-spec-v-n-results")
+    assert ("seq", "dubins", 8, "ce", "success_rate") not in with_obstacles
+    # without obstacles the rebuttal and main tables win over the appendix's DubinsCar rows
+    key = ("branch", "dubins", 8, "gnn-ode", "ttr")
+    assert load_paper_results()[key].table == "tab:rebuttal-perf"
+    assert load_paper_results(table="tab:dubins-obs-spec-v-n-results")[key].mean == 1768.75
+    assert load_paper_results()["loop", "di", 32, "ode", "success_rate"].mean == 0.9312
+    assert load_paper_results(obstacles=4) == {}
+
+
 @pytest.mark.skipif(not PAPER_TEX.exists(), reason=f"the paper's source {PAPER_TEX} is absent")
 def test_every_paper_cell_equals_the_tex_file():
     tex = PAPER_TEX.read_text(encoding="utf-8")
@@ -166,7 +243,7 @@ def test_other_tables_stay_readable_by_label():
     ablation = load_paper_results(table="tab:dubins-ode-ablation")
     assert ablation["cover", "dubins", 32, "ode", "success_rate"].mean == 0.9062
     assert {key[3] for key in ablation} == {"ode"}
-    assert set(TABLE_PRECEDENCE) == set(TABLE_COLUMNS)
+    assert set(TABLE_PRECEDENCE) == set(TABLE_COLUMNS) | set(APPENDIX_TABLES)
     with pytest.raises(MastlError, match="no table 'tab:nope'"):
         load_paper_results(table="tab:nope")
 
@@ -180,7 +257,8 @@ def test_paper_and_csv_modules_import_without_jax():
 def test_data_file_is_package_data():
     config = tomllib.loads((REPO / "pyproject.toml").read_text(encoding="utf-8"))
     patterns = config["tool"]["setuptools"]["package-data"]["mastl_cli"]
-    assert any(fnmatch.fnmatch("data/paper_dubins.yaml", pattern) for pattern in patterns)
+    for name in ("dubins", "si", "di"):
+        assert any(fnmatch.fnmatch(f"data/paper_{name}.yaml", pattern) for pattern in patterns)
 
 
 # ---------------------------------------------------------------------------------- episodes

@@ -181,7 +181,7 @@ def eval_command(
             on_progress(finished, len(jobs))
     summaries = summarize_cells(rows)
     write_summary(summary_path, summaries)
-    _report(summaries, specs, out, plots)
+    _report(summaries, specs, out, plots, obstacles)
     if finished < len(jobs):
         typer.echo(f"stopped: {finished} of {len(jobs)} episodes done; continue with "
                    "--resume", err=True)
@@ -234,11 +234,13 @@ def eval_merge_command(
     write_episodes(out / "episodes.csv", rows)
     summaries = summarize_cells(rows)
     write_summary(out / "summary.csv", summaries)
-    _report(summaries, None, out, plots)
+    counts = {row.obstacles for row in rows}
+    _report(summaries, None, out, plots, counts.pop() if len(counts) == 1 else None)
 
 
-def _report(summaries, specs, out: Path, plots: bool) -> None:
-    """The comparison table on stdout (ours beside the paper's) and the charts."""
+def _report(summaries, specs, out: Path, plots: bool, obstacles: int | None) -> None:
+    """The comparison table on stdout (ours beside the paper's runs with as many obstacles;
+    none where the runs differ in it) and the charts."""
     from rich.table import Table
 
     from mastl_cli.cli.render import stdout_console
@@ -246,7 +248,7 @@ def _report(summaries, specs, out: Path, plots: bool) -> None:
     from mastl_cli.io.paper_tables import load_paper_results
     from mastl_cli.planning.evaluate import spec_name
 
-    paper = load_paper_results()
+    paper = {} if obstacles is None else load_paper_results(obstacles=obstacles)
     if specs is None:  # merged files name their specs by stem: the shipped ones, if so named
         names = {s.spec for s in summaries}
         specs = [load_spec(SPECS_DIR / f"{name}.stl") for name in sorted(names)
