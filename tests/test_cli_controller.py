@@ -44,7 +44,11 @@ def test_eval_controller_json_keys(checkpoint):
                     "deadlock_rate"):
             assert 0.0 <= data[key] <= 1.0
         assert data["finish_ever_rate"] >= data["finish_rate"]
-        assert 0.0 < data["min_distance_p5"] <= 0.5 and data["goals"] == "random"
+        assert data["goals"] == "random"
+        # null where most agents never come within the sensing radius of another, as may
+        # happen to detoured agents in 40 steps; the nominal controller is never detoured
+        distance = data["min_distance_p5"]
+        assert (distance is None and "nominal" not in extra) or 0.0 < distance <= 0.5
     assert data["controller"] == "cbf-qp"
 
 

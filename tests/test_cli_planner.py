@@ -179,7 +179,8 @@ def test_the_default_recipe_and_any_planner_metadata_are_valid_recipes(trained):
     network, training = recipe_configs(env, planner / "metadata.json", {}, [])
     assert dataclasses.asdict(training) == {**metadata["training"], "also_n_agents": (6,),
                                             "separation_ramp": (0.5, 0.8),
-                                            "length_ramp": (0.0, 0.0)}
+                                            "length_ramp": (0.0, 0.0),
+                                            "crowd_ramp": (0.0, 0.0)}
     assert network.gnn.width == 8
 
 

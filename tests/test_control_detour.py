@@ -156,14 +156,16 @@ def test_cbf_qp_stalls_before_a_wall_and_detours_around_it(env_name):
     assert np.linalg.norm(arrived - [1.6, 1.0]) < 0.1
 
 
-def test_resolve_controller_wraps_the_safe_kinds_only_and_by_default_the_car():
-    env = get_env("si")
+def test_resolve_controller_wraps_the_safe_kinds_only_and_by_default_car_and_si():
+    env = get_env("di")
     detoured, _ = get_controller("cbf-qp", env, detour=True)
     assert isinstance(detoured, Detouring) and detoured.name == "cbf-qp"
     plain, _ = get_controller("cbf-qp", env)
     assert isinstance(plain, CbfQpController)
     assert isinstance(get_controller("cbf-qp", get_env("dubins"))[0], Detouring)
-    assert isinstance(get_controller("cbf-qp", get_env("di"))[0], CbfQpController)
+    assert isinstance(get_controller("cbf-qp", get_env("si"))[0], Detouring)
+    assert isinstance(get_controller("cbf-qp", get_env("si"), detour=False)[0],
+                      CbfQpController)
     nominal, _, kind = resolve_controller("nominal", env, detour=True)
     assert isinstance(nominal, NominalController) and kind == "nominal"
     assert hash(Detouring(plain)) == hash(Detouring(CbfQpController(env)))
