@@ -3,7 +3,8 @@
 L = sum over terms of weight(progress) * term(plans, starts), each term averaged over agents and
 episodes: -robustness~(spec, plan) (hinged), achievability D(rollout, plan) under the frozen
 GCBF+, separation and parking (agents' waypoints apart), workspace (waypoints inside the
-area and the spec's regions) and length (the path each agent drives). A term's weight and
+area and the spec's regions) and length (the path each agent drives); the trainer adds
+crowding (waypoints a rollout reached at nearly the same step, apart). A term's weight and
 optional ramp are fields of the training config (PlannerTrainConfig), so a new term is one
 function and one key. Two forms of D, both rolled out through the (frozen) safe controller and
 the dynamics, with gradients through both:

@@ -2,8 +2,11 @@
 
 One step samples `batch_size` fresh episodes (random starts, and obstacles if asked), plans
 them all in one vmapped forward pass, and takes one Adam step on the planner loss
-(mastl_cli.planning.losses) through the frozen GCBF+ controller. The TrainState is a pytree,
-so a checkpoint of it resumes bit-for-bit.
+(mastl_cli.planning.losses) through the frozen GCBF+ controller. With lambda_crowd, every
+crowd_every steps a few crowd episodes are also followed in closed loop, and the crowding of
+their plans (losses.crowding, at the steps the rollout reached each waypoint) joins the loss
+until the next rollout. The TrainState is a pytree, so a checkpoint of it resumes
+bit-for-bit.
 """
 
 from __future__ import annotations
