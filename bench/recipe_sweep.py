@@ -61,7 +61,8 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--csv", metavar="OUT.csv", help="also write the table as CSV")
     parser.add_argument("--eval-out", default="eval", help="OUT/NAME for the eval files")
-    parser.add_argument("--controller", default="gcbf+", help="mastl eval --controller")
+    parser.add_argument("--controller", default="gcbf+qp",
+                        help="mastl eval --controller (default: its default)")
     parser.add_argument("--controller-checkpoint", type=Path,
                         help="GCBF+ checkpoint to train and evaluate through (default: the "
                              "shipped one)")

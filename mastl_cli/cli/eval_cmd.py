@@ -45,9 +45,9 @@ def eval_command(
                                      help="MILP time limit per agent."),
     threads: int = typer.Option(1, "--threads", metavar="T", help="MILP solver threads."),
     controller_name: str = typer.Option(
-        "gcbf+", "--controller", metavar="KIND",
-        help="Controller that follows the plans: gcbf+ (the paper's), gcbf+qp (its policy "
-             "filtered by its learned CBF), cbf-qp or nominal."),
+        "gcbf+qp", "--controller", metavar="KIND",
+        help="Controller that follows the plans: gcbf+qp (the GCBF+ policy filtered by its "
+             "learned CBF), gcbf+ (the paper's: the policy alone), cbf-qp or nominal."),
     controller_checkpoint: Optional[Path] = typer.Option(
         None, "--controller-checkpoint", metavar="DIR",
         help="GCBF+ controller (default: the one shipped for ENV)."),
@@ -65,7 +65,8 @@ def eval_command(
     max_rows: int = max_rows_option(),
 ):
     """Run every combination of spec, N and planner over the same seeds with the GCBF+
-    controller (or --controller), write DIR/episodes.csv (a row per episode and planner) and
+    controller filtered by its learned CBF (gcbf+qp, or --controller), write
+    DIR/episodes.csv (a row per episode and planner) and
     DIR/summary.csv (mean, median and std per cell), print the comparison beside the paper's
     published numbers, and draw bar charts with error bars.
 

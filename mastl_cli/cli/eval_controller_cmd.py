@@ -38,8 +38,8 @@ def eval_controller_command(
              "whichever is more)."),
     controller: Optional[str] = typer.Option(
         None, "--controller", metavar="KIND",
-        help="gcbf+ (default where a checkpoint exists), gcbf+qp (its policy filtered by its "
-             "learned CBF), cbf-qp or nominal."),
+        help="gcbf+qp (default where a checkpoint exists: the GCBF+ policy filtered by its "
+             "learned CBF), gcbf+ (the paper's: the policy alone), cbf-qp or nominal."),
     checkpoint: Optional[Path] = typer.Option(None, "--controller-checkpoint", metavar="DIR",
                                               help="A GCBF+ checkpoint directory."),
     detour: Optional[bool] = typer.Option(

@@ -18,8 +18,9 @@ def simulate_command(
                                      "mastl-plan(5)), e.g. from mastl plan."),
     controller: Optional[str] = typer.Option(
         None, "--controller", metavar="KIND",
-        help="Controller that follows the waypoints: gcbf+ (default where a checkpoint "
-             "exists), gcbf+qp (its policy filtered by its learned CBF), cbf-qp or nominal."),
+        help="Controller that follows the waypoints: gcbf+qp (default where a checkpoint "
+             "exists: the GCBF+ policy filtered by its learned CBF), gcbf+ (the paper's: the "
+             "policy alone), cbf-qp or nominal."),
     checkpoint: Optional[Path] = typer.Option(None, "--controller-checkpoint", metavar="DIR",
                                               help="A GCBF+ checkpoint directory."),
     detour: Optional[bool] = typer.Option(

@@ -25,6 +25,11 @@ from mastl_cli.errors import MastlError
 
 CONTROLLERS = ("nominal", "cbf-qp", "gcbf+", "gcbf+qp")
 LEARNED = ("gcbf+", "gcbf+qp")
+# the default: the GCBF+ policy filtered by its own learned CBF. Under it the shipped planners'
+# 30-seed DubinsCar table rose from 94.7 to 96.2 % (GNN-ODE) and 92.2 to 95.4 % (ODE), safety
+# >= 97.5 % in every cell; gcbf+ (the paper's) stays a --controller away
+# (bench/notes/2026-12-18-gcbfqp-default-planners.md)
+DEFAULT_LEARNED = "gcbf+qp"
 DETOUR_BY_DEFAULT = frozenset({"dubins", "si"})
 
 
@@ -69,15 +74,16 @@ def resolve_controller(kind: str | None, env: Env, checkpoint: Path | None = Non
     """(controller, weights, kind) for a CLI's --controller, --controller-checkpoint and
     --detour/--no-detour and --detour-agents/--no-detour-agents.
 
-    No kind: gcbf+ where a checkpoint is given or a finished one is shipped for the env, else
-    nominal. detour None: the env's default (detour_default). The nominal controller is never
-    detoured: it is the baseline blind to everything.
+    No kind: gcbf+qp (DEFAULT_LEARNED) where a checkpoint is given or a finished one is
+    shipped for the env, else nominal. detour None: the env's default (detour_default). The
+    nominal controller is never detoured: it is the baseline blind to everything.
     """
     from mastl_cli.control.checkpoints import load_gcbf, shipped_controller_dir, training_finished
 
     shipped = shipped_controller_dir(env.name)
     if kind is None:
-        kind = "gcbf+" if checkpoint is not None or training_finished(shipped) else "nominal"
+        kind = (DEFAULT_LEARNED if checkpoint is not None or training_finished(shipped)
+                else "nominal")
     if kind not in LEARNED:
         if checkpoint is not None:
             raise MastlError(f"--controller-checkpoint is for {' and '.join(LEARNED)}, not "
@@ -92,5 +98,5 @@ def resolve_controller(kind: str | None, env: Env, checkpoint: Path | None = Non
     return _with_detour(controller, env, detour, detour_agents), weights, kind
 
 
-__all__ = ["AGENT_CLEARANCE", "CONTROLLERS", "NominalController", "detour_default",
-           "for_rollouts", "get_controller", "resolve_controller"]
+__all__ = ["AGENT_CLEARANCE", "CONTROLLERS", "DEFAULT_LEARNED", "NominalController",
+           "detour_default", "for_rollouts", "get_controller", "resolve_controller"]
