@@ -76,11 +76,10 @@ def plan_cell(spec: Spec, env: Env, params: WorldParams, planner: str, episodes:
         # one episode per call, as timed: vmapped over a batch, XLA's float results depend on
         # the batch's size, and a shard's plans would differ from the whole run's in the last
         # bits (--shard promises the same files)
-        singles = [jax.tree.map(lambda a, i=i: a[i], episodes) for i in range(n_episodes)]
-        waypoints = np.stack([np.asarray(plan_one(weights, single)) for single in singles])
-        times = tuple(time_warm(plan_one, weights, single, repeats=timing_repeats).mean_s
-                      for single in singles)
-        return CellPlans(waypoints, times, (None,) * n_episodes)
+        timed = [time_warm(plan_one, weights, jax.tree.map(lambda a, i=i: a[i], episodes),
+                           repeats=timing_repeats) for i in range(n_episodes)]
+        return CellPlans(np.stack([np.asarray(t.result) for t in timed]),
+                         tuple(t.mean_s for t in timed), (None,) * n_episodes)
     if planner not in MILP_PLANNERS:
         raise MastlError(f"unknown planner '{planner}'; choose one of "
                          f"{', '.join(ALL_PLANNERS)}")
