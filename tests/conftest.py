@@ -14,6 +14,14 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+# Most of the suite's time on two cores is XLA compiling small programs that then run for
+# milliseconds: LLVM's optimisation passes cost more than they save here (the suite ran 11:10
+# cold with them, the tiny models' training 70 s against 41 s). HLO-level rewrites still run,
+# so the programs compute what they compute in use. Set before jax starts its backend; the
+# environment carries it into the workers and the subprocesses the tests start.
+os.environ["XLA_FLAGS"] = " ".join(
+    [os.environ.get("XLA_FLAGS", ""), "--xla_backend_optimization_level=0"]).strip()
+
 import jax
 import numpy as np
 import pytest

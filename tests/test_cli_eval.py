@@ -86,7 +86,7 @@ def test_cells_shard_over_two_devices_with_equal_results(setup, tmp_path):
     root, common = setup
     script = textwrap.dedent(f"""
         import os, sys
-        os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+        os.environ["XLA_FLAGS"] += " --xla_force_host_platform_device_count=2"  # keep conftest's
         import jax
         assert len(jax.devices()) == 2
         from typer.testing import CliRunner

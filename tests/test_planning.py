@@ -338,7 +338,8 @@ def test_loss_gradients_are_finite_and_match_finite_differences(spec, kind):
             return planner_loss(plans, starts64, context, terms).total
 
         # jitted as training jits it (this caught a miscompiled softmax gradient: bench/notes/
-        # 2026-12-16-xla-softmax-gradient.md)
+        # 2026-12-16-xla-softmax-gradient.md; the suite's XLA no longer optimises, so
+        # test_stl_smooth checks that gradient under the optimising backend)
         grads64 = jax.jit(jax.grad(loss64))(weights64)
         analytic = sum(float(jnp.vdot(g, d)) for g, d in zip(jax.tree.leaves(grads64),
                                                              jax.tree.leaves(direction)))

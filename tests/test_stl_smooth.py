@@ -8,6 +8,9 @@ of their gradients) would cost seconds per formula on a CPU.
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import jax
@@ -325,24 +328,45 @@ def test_smooth_values_and_gradients_are_finite(dtype, length):
             assert (np.asarray(result["logsumexp"][0][0]) > BIG / 2).all()
 
 
+BATCH_AXES_SPEC = ("plan length = 4, interval = 1\n"
+                   "region A = box(center=(0, 0), size=1.0)\n"
+                   "spec = eventually[0, 2] (x >= 1 and y >= 0) and eventually[2, 4] in(A)\n")
+BATCH_SHAPES = ((2, 4, 5, 2), (3, 2, 4, 5, 2), (5, 2))
+
+
+def batch_axes_gradients(operator: str, jit: bool) -> list[np.ndarray]:
+    """The gradient of a loss of BATCH_AXES_SPEC's robustness on random trajectories of each
+    of BATCH_SHAPES (float64)."""
+    compiled = compile_spec(parse_spec(BATCH_AXES_SPEC))
+    rng = np.random.default_rng(0)
+
+    def loss(p):
+        return jnp.sum(jnp.sin(compiled.robustness(p, temperature=3.0, operator=operator)))
+
+    grad = jax.jit(jax.grad(loss)) if jit else jax.grad(loss)
+    return [np.asarray(grad(jnp.asarray(rng.uniform(-1.0, 3.0, shape))))
+            for shape in BATCH_SHAPES]
+
+
 @pytest.mark.parametrize("operator", OPERATORS)
 @pytest.mark.slow
-def test_jitted_gradients_equal_eager_ones_with_several_batch_axes(x64, operator):
+def test_jitted_gradients_equal_eager_ones_with_several_batch_axes(x64, operator, tmp_path):
     """Training jits the gradient of trajectories [episodes, agents, T + 1, 2]. jaxlib 0.10.2's
     optimising CPU backend got softmax's wrong on such shapes (by 30 % here) until the
     robustness went through one batch axis (bench/notes/2026-12-16-xla-softmax-gradient.md).
-    """
-    spec = parse_spec("plan length = 4, interval = 1\n"
-                      "region A = box(center=(0, 0), size=1.0)\n"
-                      "spec = eventually[0, 2] (x >= 1 and y >= 0) and eventually[2, 4] in(A)\n")
-    compiled = compile_spec(spec)
-    rng = np.random.default_rng(0)
-    for shape in ((2, 4, 5, 2), (3, 2, 4, 5, 2), (5, 2)):
-        trajectory = jnp.asarray(rng.uniform(-1.0, 3.0, shape))
-
-        def loss(p):
-            return jnp.sum(jnp.sin(compiled.robustness(p, temperature=3.0, operator=operator)))
-
-        eager, jitted = jax.grad(loss)(trajectory), jax.jit(jax.grad(loss))(trajectory)
-        assert jitted.shape == shape
-        np.testing.assert_allclose(jitted, eager, rtol=1e-9, atol=1e-12)
+    The bug lived in the backend's optimisation, which the suite turns off (conftest), so the
+    jitted gradients come from a process with it on, as `mastl train` runs. (Since the windows
+    are computed in blocks, the gradients agree here with the fold removed too.)"""
+    flags = os.environ.get("XLA_FLAGS", "").replace("--xla_backend_optimization_level=0", "")
+    out = tmp_path / "jitted.npz"
+    script = ("import jax, numpy as np; jax.config.update('jax_enable_x64', True)\n"
+              "from tests.test_stl_smooth import batch_axes_gradients\n"
+              f"np.savez({str(out)!r}, *batch_axes_gradients({operator!r}, jit=True))\n")
+    subprocess.run([sys.executable, "-c", script], check=True, cwd=Path(__file__).parents[1],
+                   env={**os.environ, "XLA_FLAGS": flags.strip()})
+    with np.load(out) as jitted_file:
+        jitted = [jitted_file[f"arr_{i}"] for i in range(len(BATCH_SHAPES))]
+    for shape, eager, optimised in zip(BATCH_SHAPES, batch_axes_gradients(operator, jit=False),
+                                       jitted):
+        assert optimised.shape == shape
+        np.testing.assert_allclose(optimised, eager, rtol=1e-9, atol=1e-12)
