@@ -87,12 +87,18 @@ SHORT_NAMES = {"success_rate": "success", "finish_rate": "finish", "safety_rate"
                "plan_satisfied_rate": "plans ok"}
 
 
+@functools.cache
+def _paper_results(obstacles: int) -> dict:
+    return load_paper_results(obstacles=obstacles)
+
+
 def eval_table(metrics: str, *paths: str, horizons: dict[str, int] | None = None) -> str:
     """Metrics (comma-separated) of `mastl eval` summary CSVs, a row per (spec, N), a column
-    per planner and metric: ours / the paper's (tab:rebuttal-perf and its siblings). A ttr of
-    the paper's beyond our horizon 5 k T is marked n/c: not comparable."""
+    per planner and metric: ours / the paper's run of the same env and obstacle count
+    (tab:rebuttal-perf and its siblings; summaries older than their obstacles column ran
+    without obstacles). A ttr of the paper's beyond our horizon 5 k T is marked n/c: not
+    comparable."""
     metric_list = metrics.split(",")
-    paper = load_paper_results()
     rows = [row for path in paths for row in read_rows(path)]
     planners = list(dict.fromkeys(r["planner"] for r in rows))
     cells = {(r["spec"], int(r["n"]), r["planner"]): r for r in rows}
@@ -105,7 +111,10 @@ def eval_table(metrics: str, *paths: str, horizons: dict[str, int] | None = None
             row = cells.get((spec, n, planner))
             value = row.get(f"{metric}_mean") if row else None
             ours = show(metric, float(value)) if value not in (None, "") else "-"
-            published = paper.get((spec, "dubins", n, planner, metric))
+            published = None
+            if row is not None:
+                paper = _paper_results(int(row.get("obstacles") or 0))
+                published = paper.get((spec, row["env"], n, planner, metric))
             if published is not None:
                 theirs = show(metric, published.mean)
                 if metric == "ttr" and published.mean > horizons.get(spec, float("inf")):

@@ -459,6 +459,7 @@ def test_summary_csv(tmp_path):
     assert len(read) == len(summaries)
     for row, summary in zip(read, summaries):
         assert float(row["planning_time_s_mean"]) == summary.planning_time_s_mean
+        assert int(row["obstacles"]) == summary.obstacles
         assert row["ttr_std"] == ("" if summary.ttr_std is None else repr(summary.ttr_std))
         assert (row["spec"], int(row["n"]), int(row["episodes"])) == \
             (summary.spec, summary.n, summary.episodes)

@@ -208,6 +208,8 @@ class CellSummary:
     plan_length_m_std: float | None = None
     outside_rate_mean: float | None = None
     outside_rate_std: float | None = None
+    # every episode of a cell ran with the same settings (run_settings), obstacles among them
+    obstacles: int = 0
 
     @property
     def cell(self) -> CellKey:
@@ -260,7 +262,8 @@ def _summarize(cell: CellKey, rows: list[EpisodeRow]) -> CellSummary:
         stats[f"{metric}_std"] = float(values.std(ddof=1)) if len(values) > 1 else None
     times = [row.planning_time_s for row in rows]
     return CellSummary(*cell, episodes=len(rows), planning_time_s_median=float(np.median(times)),
-                       ttr_episodes=sum(row.ttr is not None for row in rows), **stats)
+                       ttr_episodes=sum(row.ttr is not None for row in rows),
+                       obstacles=rows[0].obstacles, **stats)
 
 
 def _write_csv(path: str | Path, header: Sequence[str], rows: Iterable[tuple]) -> None:
