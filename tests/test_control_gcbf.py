@@ -271,11 +271,9 @@ def test_unlabelled_h_dot_moves_the_cbf_only_where_configured():
     assert min(norms[True][2], norms[False][2]) > 1e-6  # a labelled agent moves the CBF
 
 
-@pytest.mark.parametrize("filtered", [False, True], ids=["gcbf+", "gcbf+qp"])
-def test_batched_controller_skips_only_masked_neighbour_slots(filtered):
+def test_batched_controller_skips_only_masked_neighbour_slots():
     # episodes from sparse (a few neighbours) to a crowd (more than 4 within the sensing
     # radius), so that vmapped over the episode axis both a cut graph and the full one run
-    # (gcbf+qp: in its policy, its CBF and the CBF's derivative along the step)
     env = get_env("dubins")
     params = dataclasses.replace(env.params, area_size=2.0, n_obstacles=3)  # LiDAR slots too
     weights = init_weights(jax.random.PRNGKey(0), env, GcbfConfig(gnn=GnnConfig(width=16)))
@@ -284,20 +282,13 @@ def test_batched_controller_skips_only_masked_neighbour_slots(filtered):
     agents = states.agents.at[2, :, :2].set(
         jnp.array([[1.0, 1.0], [1.1, 1.0], [1.0, 1.1], [0.9, 1.0], [1.0, 0.9], [1.1, 1.1]]))
     states = states._replace(agents=agents)
-    controller = (GcbfQpController(env, alpha=1.0, slack_weight=1e3) if filtered
-                  else GcbfController(env))
+    controller = GcbfController(env)
     batched = controller.for_rollouts("episodes")
     each = jax.jit(jax.vmap(lambda s: controller(weights, s, params)))(states)
     together = jax.jit(jax.vmap(lambda s: batched(weights, s, params), axis_name="episodes"))
     np.testing.assert_allclose(together(states), each, rtol=1e-5, atol=1e-6)
     sparse = jax.tree.map(lambda a: a[:2], states)  # at most a few neighbours: a cut graph
     np.testing.assert_allclose(together(sparse), each[:2], rtol=1e-5, atol=1e-6)
-    one = jax.tree.map(lambda a: a[0], states)  # a rollout of one episode, not vmapped
-    np.testing.assert_allclose(jax.jit(lambda s: controller.for_rollouts(None)(
-        weights, s, params))(one), each[0], rtol=1e-5, atol=1e-6)
-    if filtered:  # the filter is at work in these scenes, so its cut CBF is checked too
-        policy = jax.jit(jax.vmap(lambda s: GcbfController(env)(weights, s, params)))(states)
-        assert float(jnp.max(jnp.abs(each - policy))) > 1e-3
     graph = env.graph(jax.tree.map(lambda a: a[2], states), params)
     assert int(jnp.max(jnp.sum(graph.neighbour_mask, axis=1))) == 5
     cut = graph.with_neighbour_slots(5)

@@ -133,8 +133,7 @@ class GcbfController:
 
 
 def own_barrier_condition(cbf_weights: dict, state: EnvState, actions: Array, env: Env,
-                          params: WorldParams, alpha: float, graph: Graph | None = None,
-                          cbf_on: Callable[[Graph], Array] | None = None
+                          params: WorldParams, alpha: float, graph: Graph | None = None
                           ) -> tuple[Array, Array]:
     """The learned CBF condition h_dot + alpha h >= 0 of each agent, linearised in its own
     action at `actions`: (gain [N, A], offset [N]) with condition ~ gain . u + offset.
@@ -142,15 +141,13 @@ def own_barrier_condition(cbf_weights: dict, state: EnvState, actions: Array, en
     h_dot is the one-step difference along env.step, as in training. The neighbours' next
     states are held fixed (frozen_neighbours), so one backward pass gives every agent's
     derivative in its own action; for a one-layer GNN that is the Jacobian's diagonal exactly.
-    `graph`: env.graph(state, params), where the caller has it already. `cbf_on(graph)`: the
-    CBF's values on a graph, cbf_values by default (rollouts cut masked neighbour slots).
+    `graph`: env.graph(state, params), where the caller has it already.
     """
-    cbf_on = partial(cbf_values, cbf_weights) if cbf_on is None else cbf_on
-    h = cbf_on(env.graph(state, params) if graph is None else graph)
+    h = cbf_values(cbf_weights, env.graph(state, params) if graph is None else graph)
 
     def h_after(step_actions):
-        return cbf_on(env.graph(env.step(state, step_actions, params), params,
-                                frozen_neighbours=True))
+        return cbf_values(cbf_weights, env.graph(env.step(state, step_actions, params), params,
+                                                 frozen_neighbours=True))
 
     h_next, pullback = jax.vjp(h_after, actions)
     (gain,) = pullback(jnp.ones_like(h_next))
@@ -163,32 +160,18 @@ def own_barrier_condition(cbf_weights: dict, state: EnvState, actions: Array, en
 class GcbfQpController:
     """GCBF+ with its learned CBF as a run-time filter: the policy's action, moved the least
     that makes each agent's linearised learned condition hold (project_one_halfspace, with a
-    slack where the action box does not allow it). Same weights as gcbf+. Rollouts
-    (for_rollouts) cut masked neighbour slots as GcbfController's do, in the policy, the CBF
-    and the CBF's derivative alike (each graph gets its own cut)."""
+    slack where the action box does not allow it). Same weights as gcbf+."""
 
     env: Env
     alpha: float
     slack_weight: float
     name: str = "gcbf+qp"
-    cut_slots: bool = False
-    episode_axis: str | None = None
-
-    def for_rollouts(self, episode_axis: str | None) -> GcbfQpController:
-        return dataclasses.replace(self, cut_slots=True, episode_axis=episode_axis)
-
-    def _on_graph(self, network: Callable[[Graph], Array]) -> Callable[[Graph], Array]:
-        if not self.cut_slots:
-            return network
-        return lambda graph: fewest_neighbour_slots(network, graph, self.episode_axis)
 
     def __call__(self, weights, state: EnvState, params: WorldParams) -> Array:
         graph = self.env.graph(state, params)
-        policy_actions = self._on_graph(
-            lambda g: gcbf_actions(weights, state, g, self.env, params))(graph)
-        gain, offset = own_barrier_condition(
-            weights["cbf"], state, policy_actions, self.env, params, self.alpha, graph,
-            cbf_on=self._on_graph(partial(cbf_values, weights["cbf"])))
+        policy_actions = gcbf_actions(weights, state, graph, self.env, params)
+        gain, offset = own_barrier_condition(weights["cbf"], state, policy_actions, self.env,
+                                             params, self.alpha, graph)
         limit = self.env.action_limit(params)
         return project_one_halfspace(policy_actions, gain, offset, self.slack_weight, -limit,
                                      limit)
