@@ -354,18 +354,22 @@ def test_jitted_gradients_equal_eager_ones_with_several_batch_axes(x64, operator
     """Training jits the gradient of trajectories [episodes, agents, T + 1, 2]. jaxlib 0.10.2's
     optimising CPU backend got softmax's wrong on such shapes (by 30 % here) until the
     robustness went through one batch axis (bench/notes/2026-12-16-xla-softmax-gradient.md).
-    The bug lived in the backend's optimisation, which the suite turns off (conftest), so the
-    jitted gradients come from a process with it on, as `mastl train` runs. (Since the windows
-    are computed in blocks, the gradients agree here with the fold removed too.)"""
-    flags = os.environ.get("XLA_FLAGS", "").replace("--xla_backend_optimization_level=0", "")
-    out = tmp_path / "jitted.npz"
-    script = ("import jax, numpy as np; jax.config.update('jax_enable_x64', True)\n"
-              "from tests.test_stl_smooth import batch_axes_gradients\n"
-              f"np.savez({str(out)!r}, *batch_axes_gradients({operator!r}, jit=True))\n")
-    subprocess.run([sys.executable, "-c", script], check=True, cwd=Path(__file__).parents[1],
-                   env={**os.environ, "XLA_FLAGS": flags.strip()})
-    with np.load(out) as jitted_file:
-        jitted = [jitted_file[f"arr_{i}"] for i in range(len(BATCH_SHAPES))]
+    The bug lived in the backend's optimisation, which the suite turns off (conftest), so
+    softmax's jitted gradients come from a process with it on, as `mastl train` runs. (Since
+    the windows are computed in blocks, the gradients agree here with the fold removed too.)"""
+    if operator == "softmax":
+        flags = os.environ.get("XLA_FLAGS", "").replace("--xla_backend_optimization_level=0",
+                                                        "").strip()
+        out = tmp_path / "jitted.npz"
+        script = ("import jax, numpy as np; jax.config.update('jax_enable_x64', True)\n"
+                  "from tests.test_stl_smooth import batch_axes_gradients\n"
+                  f"np.savez({str(out)!r}, *batch_axes_gradients({operator!r}, jit=True))\n")
+        subprocess.run([sys.executable, "-c", script], check=True,
+                       cwd=Path(__file__).parents[1], env={**os.environ, "XLA_FLAGS": flags})
+        with np.load(out) as jitted_file:
+            jitted = [jitted_file[f"arr_{i}"] for i in range(len(BATCH_SHAPES))]
+    else:
+        jitted = batch_axes_gradients(operator, jit=True)
     for shape, eager, optimised in zip(BATCH_SHAPES, batch_axes_gradients(operator, jit=False),
                                        jitted):
         assert optimised.shape == shape
