@@ -10,7 +10,7 @@ import pytest
 
 from mastl_cli.control import get_controller
 from mastl_cli.dsl import parse_spec
-from mastl_cli.envs import get_env
+from mastl_cli.envs import EnvState, Obstacles, get_env
 from mastl_cli.errors import MastlError
 from mastl_cli.nn.gnn import GnnConfig
 from mastl_cli.planning.episodes import planning_episode, planning_episodes, planning_params
@@ -20,7 +20,10 @@ from mastl_cli.planning.losses import (
     crowding,
     entry_points,
     length_term,
+    obstacle_term,
     parking,
+    path_clearance,
+    path_points,
     planner_loss,
     realized_times,
     separation,
@@ -267,6 +270,46 @@ def test_length_is_the_driven_path_from_the_start_through_every_waypoint():
                             for t in range(5)) for b in range(2) for i in range(3)])
     np.testing.assert_allclose(float(length_term(jnp.asarray(plans, jnp.float32), starts, None,
                                                  None)), expected, rtol=1e-5)
+
+
+def _box_distance(point, center, half):
+    """Signed distance of a point to an axis-aligned box, by its definition."""
+    excess = np.abs(np.asarray(point) - center) - half
+    outside = np.linalg.norm(np.maximum(excess, 0.0))
+    return outside if outside > 0 else float(np.max(excess))
+
+
+def _one_agent_episode(start, obstacles):
+    agents = jnp.asarray([[[*start, 0.0, 0.0]]], jnp.float32)  # [B=1, N=1, 4]
+    return EnvState(agents=agents, goals=agents[..., :2],
+                    obstacles=jax.tree.map(lambda a: a[None], obstacles))
+
+
+def test_obstacle_term_sums_squared_intrusion_of_the_driven_path_into_the_clearance():
+    start, plan = np.array([0.0, 0.0]), np.array([[2.0, 0.1], [2.0, 1.2], [0.5, 1.2]])
+    center, half = np.array([1.0, 0.0]), np.array([0.3, 0.15])
+    # the same rectangle twice: axis-aligned, and turned a quarter with its sides swapped
+    obstacles = Obstacles(jnp.asarray([center, center], jnp.float32),
+                          jnp.asarray([half, half[::-1]], jnp.float32),
+                          jnp.asarray([0.0, np.pi / 2], jnp.float32))
+    points = np.asarray(path_points(jnp.asarray(start), jnp.asarray(plan, jnp.float32)))
+    path = np.concatenate([start[None], plan])
+    walked = [path[t] + f / 4 * (path[t + 1] - path[t]) for t in range(3) for f in (1, 2, 3, 4)]
+    np.testing.assert_allclose(points, walked, atol=1e-6)
+    config = PlannerTrainConfig(obstacle_clearance=0.25)
+    expected = 2 * sum(max(0.25 - _box_distance(p, center, half), 0.0) ** 2 for p in walked)
+    starts = _one_agent_episode(start, obstacles)
+    plans = jnp.asarray(plan[None, None], jnp.float32)
+    np.testing.assert_allclose(float(obstacle_term(plans, starts, None, config)), expected,
+                               rtol=1e-5)
+    clearance = min(_box_distance(p, center, half) for p in walked)
+    np.testing.assert_allclose(float(path_clearance(starts.agents[0, :, :2], plans[0],
+                                                    jax.tree.map(lambda a: a[0],
+                                                                 starts.obstacles))[0]),
+                               clearance, atol=1e-6)
+    assert clearance < 0  # the first segment crosses the rectangle
+    nothing = Obstacles(jnp.zeros((0, 2)), jnp.zeros((0, 2)), jnp.zeros((0,)))
+    assert float(obstacle_term(plans, _one_agent_episode(start, nothing), None, config)) == 0.0
 
 
 def test_parking_counts_the_last_waypoint_against_every_waypoint_of_the_others():
@@ -531,6 +574,35 @@ def test_refinement_raises_robustness_keeps_the_better_plan_and_vmaps(spec):
     assert float(jnp.min(compiled.robustness(refined[1]))) >= config.robustness_target
     unreachable = dataclasses.replace(config, robustness_target=0.6)  # above a box's 0.5
     assert int(refine_waypoints(plans[1], start, context, unreachable, 60).steps) == 60
+
+
+def test_refinement_moves_a_robust_plan_off_an_obstacle_across_its_path(spec):
+    from mastl_cli.planning.refine import plan_quality, refine_waypoints
+
+    env = get_env("si")
+    params = planning_params(env)
+    compiled = compile_spec(spec)
+    context = LossContext(compiled, env, params, None, None, 5, workspace_bounds(spec, 4.0))
+    config = PlannerTrainConfig(lambda_workspace=10.0, lambda_length=0.01,
+                                robustness_target=0.15)
+    # A, A, then straight across a box at (1, 1) to B, B, B: robust (0.5), but not drivable
+    plan = jnp.asarray([[[0, 0], [0, 0], [2, 2], [2, 2], [2, 2]]], jnp.float32)
+    obstacles = Obstacles(jnp.asarray([[1.0, 1.0]]), jnp.asarray([[0.2, 0.2]]),
+                          jnp.asarray([0.3]))
+    start = jax.tree.map(lambda a: a[0], _one_agent_episode((0.1, -0.1), obstacles))
+    clearance = path_clearance(start.agents[:, :2], plan, obstacles)
+    assert float(clearance[0]) < 0
+    quality = plan_quality(compiled.robustness(plan), clearance, config)
+    assert float(quality[0]) < 0.15 + float(clearance[0]) - 0.2 + 1e-6
+    refined = refine_waypoints(plan, start, context, config, 60)
+    assert 0 < int(refined.steps) < 60
+    assert float(path_clearance(start.agents[:, :2], refined.waypoints, obstacles)[0]) >= 0.2
+    assert float(compiled.robustness(refined.waypoints)[0]) >= 0.15
+    # without the obstacle term the plan is robust enough as it is, and stays
+    blind = dataclasses.replace(config, lambda_obstacle=0.0)
+    kept = refine_waypoints(plan, start, context, blind, 60)
+    assert int(kept.steps) == 0
+    np.testing.assert_array_equal(kept.waypoints, plan)
 
 
 @pytest.mark.slow

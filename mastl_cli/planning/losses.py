@@ -3,7 +3,8 @@
 L = sum over terms of weight(progress) * term(plans, starts), each term averaged over agents and
 episodes: -robustness~(spec, plan) (hinged), achievability D(rollout, plan) under the frozen
 GCBF+, separation and parking (agents' waypoints apart), workspace (waypoints inside the
-area and the spec's regions) and length (the path each agent drives); the trainer adds
+area and the spec's regions), length (the path each agent drives) and obstacle (the path
+kept clear of the episode's obstacles); the trainer adds
 crowding (waypoints a rollout reached at nearly the same step, apart). A term's weight and
 optional ramp are fields of the training config (PlannerTrainConfig), so a new term is one
 function and one key. Two forms of D, both rolled out through the (frozen) safe controller and
@@ -25,12 +26,16 @@ import jax.numpy as jnp
 from jax import Array
 
 from mastl_cli.dsl import spec as s
-from mastl_cli.envs import Env, EnvState, WorldParams
+from mastl_cli.envs import Env, EnvState, Obstacles, WorldParams, signed_distance_to_obstacles
 from mastl_cli.envs.geometry import squared_norm
 from mastl_cli.stl import CompiledSpec
 
 ACHIEVABILITY = ("paper", "code", "none")
 ROBUSTNESS_TRACES = ("plan", "reach")
+# points checked on each straight segment of a plan's path against the obstacles: obstacle
+# sides are 0.1 m or more and waypoints about 0.5 m apart, so a segment crossing an obstacle
+# has a point inside its clearance
+PATH_SAMPLES = 4
 
 
 def stl_robustness(spec: CompiledSpec, waypoints: Array, temperature: float,
@@ -172,6 +177,32 @@ def crowding(waypoints: Array, times: Array, distance: float, window: float) -> 
         2 * n_agents * n_times)
 
 
+def path_points(start: Array, waypoints: Array, samples: int = PATH_SAMPLES) -> Array:
+    """Points [..., (T+1) samples, 2] on the straight path an agent drives from `start`
+    [..., 2] through its waypoints [..., T+1, 2], `samples` per segment, each segment's end
+    (its waypoint) included."""
+    path = jnp.concatenate([start[..., None, :], waypoints], axis=-2)
+    fractions = jnp.arange(1, samples + 1, dtype=waypoints.dtype) / samples
+    steps = jnp.diff(path, axis=-2)  # [..., T+1, 2]
+    points = path[..., :-1, None, :] + fractions[:, None] * steps[..., None, :]
+    return points.reshape(*waypoints.shape[:-2], -1, 2)
+
+
+def obstacle_distances(start: Array, waypoints: Array, obstacles: Obstacles) -> Array:
+    """[N, P, M] signed distance (m; <= 0 inside) of each agent's path points (path_points;
+    `start` [N, 2], `waypoints` [N, T+1, 2]) to each of one episode's obstacles."""
+    points = path_points(start, waypoints)
+    distances = signed_distance_to_obstacles(points.reshape(-1, 2), obstacles)
+    return distances.reshape(*points.shape[:2], -1)
+
+
+def path_clearance(start: Array, waypoints: Array, obstacles: Obstacles) -> Array:
+    """[N]: how near (m) each agent's path comes to an obstacle (<= 0: it crosses one; inf
+    without obstacles)."""
+    return jnp.min(obstacle_distances(start, waypoints, obstacles), axis=(-2, -1),
+                   initial=jnp.inf)
+
+
 def workspace_bounds(spec: s.Spec, area_size: float) -> tuple[tuple[float, float],
                                                                tuple[float, float]]:
     """((x_low, y_low), (x_high, y_high)): the area [0, L]^2 grown to hold every region of the
@@ -270,6 +301,22 @@ def length_term(waypoints: Array, starts: EnvState, context: LossContext, config
     return jnp.mean(jnp.sum(jnp.sqrt(jnp.sum(steps**2, axis=-1) + 1e-8), axis=-1))
 
 
+def obstacle_term(waypoints: Array, starts: EnvState, context: LossContext,
+                  config) -> Array:
+    """Mean over agents of the sum over its path points and the episode's obstacles of
+    relu(obstacle_clearance - signed distance)^2. The planner's GNN sees obstacles only in
+    its LiDAR at t = 0 and nothing else in the loss sees them at all, so plans put waypoints
+    inside obstacles and run straight through them; the safe controller then holds the agent
+    in front, and it never finishes (DoubleIntegrator seq N = 8 with 8 obstacles, seeds 0-7:
+    1 to 11 waypoints inside an obstacle per episode). 0 without obstacles."""
+    if starts.obstacles.centers.shape[-2] == 0:
+        return jnp.zeros((), waypoints.dtype)
+    distances = jax.vmap(obstacle_distances)(starts.agents[..., :2], waypoints,
+                                             starts.obstacles)
+    intrusion = jax.nn.relu(config.obstacle_clearance - distances) ** 2
+    return jnp.mean(jnp.sum(intrusion, axis=(-2, -1)))
+
+
 class Term(NamedTuple):
     function: Callable[[Array, EnvState, LossContext, Any], Array]
     weight: str  # the training config's field holding the term's weight
@@ -284,6 +331,7 @@ TERMS = {
     "parking": Term(parking_term, "lambda_park", "separation_ramp"),
     "workspace": Term(workspace_term, "lambda_workspace"),
     "length": Term(length_term, "lambda_length", "length_ramp"),
+    "obstacle": Term(obstacle_term, "lambda_obstacle"),
 }
 # terms that roll out through the controller (test-time refinement leaves them out)
 ROLLOUT_TERMS = ("achievability",)

@@ -44,6 +44,11 @@ class PlannerTrainConfig:
     # between these fractions of the steps like the separation
     lambda_length: float = 0.0
     length_ramp: tuple[float, float] = (0.0, 0.0)
+    # each agent's path (start through its waypoints) kept this far (m) from every obstacle
+    # (losses.obstacle_term; nothing without obstacles): the learned controllers stop about
+    # 0.22 m short of an obstacle ahead (control.detour)
+    lambda_obstacle: float = 10.0
+    obstacle_clearance: float = 0.2
     # crowding as the closed loop meets the plans (losses.crowding; 0: off): every
     # crowd_every steps, crowd_episodes episodes of crowd_agents agents are planned and
     # rolled out through the controller for crowd_horizon k T steps (simulate's
