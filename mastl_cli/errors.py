@@ -60,6 +60,11 @@ class SpecSemanticError(SpecError):
     """The text parses but means nothing: unknown names, bad bounds, missing settings."""
 
 
+class SpecTeamError(MastlError):
+    """A file's named specs asked for in a way that does not fit them: one spec of a file with
+    named specs, or a name the file does not define."""
+
+
 class TraceError(MastlError):
     """A trace (CSV or array) that does not fit the spec."""
 

@@ -274,6 +274,10 @@ class FormulaGenerator:
 # ------------------------------------------------------------------ tiny trained models
 # Trained once per test session (per xdist worker: the modules that use them share one
 # xdist group, so they run on one worker) and shared read-only by the CLI tests.
+# the paper's five specs (specs/ also holds crews.stl, a team file with named specs)
+PAPER_SPEC_PATHS = [Path(__file__).resolve().parent.parent / "specs" / f"{name}.stl"
+                    for name in ("branch", "cover", "loop", "seq", "signal")]
+
 TINY_SPEC = """
 const T = 4
 plan length = T, interval = 5

@@ -97,3 +97,24 @@ def test_malformed_spec_is_located_with_caret(tmp_path):
     assert lines[1] == "    spec = eventually[0, 1 x >= 0"
     assert lines[2] == "    " + " " * 23 + "^"
     assert "expected" in lines[3]
+
+
+def test_compile_lists_named_specs_and_scores_a_trace_on_the_one_named(tmp_path):
+    listed = invoke("compile", SPECS / "crews.stl")
+    assert listed.exit_code == 0, listed.output
+    assert "spec shuttle: always[0, 9]" in listed.stdout
+    assert "spec survey: eventually[0, 8] in(C)" in listed.stdout
+    assert listed.stdout.count("(horizon 16 plan steps)") == 2
+    # at C's centre for waypoints 0..8, then at D's for 9..16: the survey crew's task
+    path = _trace(tmp_path, [(2.0, 0.0)] * 9 + [(0.0, 2.0)] * 8)
+    unnamed = invoke("compile", SPECS / "crews.stl", "--trace", path)
+    assert unnamed.exit_code == 2 and "--spec-name" in unnamed.stderr
+    assert "Traceback" not in unnamed.output
+    survey = json.loads(invoke("compile", SPECS / "crews.stl", "--trace", path, "--json",
+                               "--spec-name", "survey").stdout)
+    assert survey["robustness"] == pytest.approx(0.5) and survey["spec_name"] == "survey"
+    shuttle = json.loads(invoke("compile", SPECS / "crews.stl", "--trace", path, "--json",
+                                "--spec-name", "shuttle").stdout)
+    assert shuttle["satisfied"] is False
+    wrong = invoke("compile", SPECS / "crews.stl", "--trace", path, "--spec-name", "crew")
+    assert wrong.exit_code == 2 and "no spec named 'crew'" in wrong.stderr

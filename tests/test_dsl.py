@@ -8,7 +8,7 @@ import pytest
 from mastl_cli.dsl import load_spec, parse_spec
 from mastl_cli.dsl import spec as s
 from mastl_cli.dsl.serialize import spec_to_dict
-from mastl_cli.errors import InputFileError
+from mastl_cli.errors import InputFileError, SpecTeamError
 
 SPECS = Path(__file__).resolve().parent.parent / "specs"
 HEADER = ("plan length = 10, interval = 5\nregion A = box(center=(0, 0), size=1)\n"
@@ -138,3 +138,40 @@ def test_missing_file_is_one_sentence(tmp_path):
         load_spec(tmp_path / "nope.stl")
     with pytest.raises(InputFileError, match="is a directory"):
         load_spec(tmp_path)
+
+
+def test_named_specs_keep_file_order_and_each_is_a_spec_of_its_own():
+    team = load_spec(SPECS / "crews.stl")
+    assert team.is_team and team.names == ("shuttle", "survey")
+    assert [s.format_formula(f) for f in team.formulas] == [
+        "always[0, 9] (eventually[0, 7] in(A) and eventually[0, 7] in(B))",
+        "eventually[0, 8] in(C) and eventually[8, 12] always[0, 4] in(D)"]
+    survey = team.member("survey")
+    assert not survey.is_team and survey.formula == team.formulas[1]
+    assert (survey.sha256, survey.regions, survey.plan) == (team.sha256, team.regions, team.plan)
+    assert team.horizon == max(s.horizon(f) for f in team.formulas) == 16
+    with pytest.raises(SpecTeamError, match=r"holds named specs \(shuttle, survey\)"):
+        team.formula  # noqa: B018 (the property is what is tested)
+    with pytest.raises(SpecTeamError, match="no spec named 'shutle'.*shuttle, survey"):
+        team.member("shutle")
+    # a name is the spec's own: regions, constants and lets keep their namespace
+    both = parse_spec(HEADER + "let A2 = eventually in(A)\nspec A = A2\nspec B = always in(B)\n")
+    assert both.names == ("A", "B") and both.member("A").formula == formula("eventually in(A)")
+    single = load_spec(SPECS / "seq.stl")
+    assert single.names == () and single.formulas == (single.formula,)
+
+
+def test_named_specs_in_json_each_with_its_horizon():
+    data = spec_to_dict(parse_spec(HEADER + "spec a = eventually[0, 3] in(A)\n"
+                                            "spec b = always[2, 4] eventually[0, 1] in(B)\n"))
+    assert "formula" not in data and data["horizon"] == 5
+    assert [(d["name"], d["horizon"], d["formula_text"]) for d in data["specs"]] == [
+        ("a", 3, "eventually[0, 3] in(A)"), ("b", 5, "always[2, 4] eventually[0, 1] in(B)")]
+    json.dumps(data)
+
+
+def test_a_named_spec_reading_past_the_plan_is_warned_by_name():
+    team = parse_spec(HEADER + "spec a = eventually[0, 3] in(A)\nspec b = always[0, 12] in(B)\n",
+                      "team.stl")
+    assert team.warnings == ("team.stl: spec 'b' reads 12 steps ahead but the plan has 10; "
+                             "windows past waypoint 10 are cut off",)

@@ -110,6 +110,27 @@ GOLDEN = {
         HEADER + 'spec = in(A) @ 2\n',
         "task.stl:3:14: unexpected character '@'\n    spec = in(A) @ 2\n                 ^",
     ),
+    # named specs (one per sub-team): either one unnamed spec or named ones, each name once
+    "unnamed_after_named": (
+        HEADER + 'spec a = eventually in(A)\nspec = always in(A)\n',
+        "task.stl:4:1: an unnamed 'spec =' in a file with named specs (the first on line 3)\n    spec = always in(A)\n    ^^^^^^^^^^^^^^^^^^^\na file holds one unnamed spec or named ones: name this one, like spec crew_a = ...",
+    ),
+    "named_after_unnamed": (
+        HEADER + 'spec = eventually in(A)\nspec b = always in(A)\n',
+        "task.stl:4:6: a named spec in a file whose unnamed 'spec =' is on line 3\n    spec b = always in(A)\n         ^\na file holds one unnamed spec or named ones: name that one too, like spec crew_a = ...",
+    ),
+    "duplicate_spec_name": (
+        HEADER + 'spec a = eventually in(A)\nspec a = always in(A)\n',
+        "task.stl:4:6: spec 'a' is already defined on line 3\n    spec a = always in(A)\n         ^",
+    ),
+    "spec_used_as_formula": (
+        HEADER + 'spec a = eventually in(A)\nspec b = not a\n',
+        "task.stl:4:14: 'a' is a named spec, not a formula\n    spec b = not a\n                 ^\nto share a formula between specs, define it with let",
+    ),
+    "reserved_spec_name": (
+        HEADER + 'spec x = eventually in(A)\n',
+        "task.stl:3:6: 'x' is reserved\n    spec x = eventually in(A)\n         ^\nx and y are the agent's position",
+    ),
 }
 
 

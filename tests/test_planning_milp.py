@@ -22,9 +22,10 @@ from mastl_cli.planning.milp import (
     solve_agent,
 )
 from mastl_cli.stl import compile_spec
+from tests.conftest import PAPER_SPEC_PATHS
 
 SPEC_DIR = Path(__file__).resolve().parent.parent / "specs"
-SPECS = sorted(SPEC_DIR.glob("*.stl"))
+SPECS = PAPER_SPEC_PATHS
 # loop and signal (T = 30) rarely prove the cheapest path optimal within seconds; their rho
 # is the best possible long before, which is all these tests need
 QUICK = MilpConfig(time_limit_s=3.0)

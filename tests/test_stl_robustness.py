@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import time
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -17,8 +16,9 @@ from mastl_cli.dsl import spec as s
 from mastl_cli.dsl.spec import format_formula
 from mastl_cli.stl import compile_spec
 from mastl_cli.stl import robustness as robustness_module
+from tests.conftest import PAPER_SPEC_PATHS
 
-SPECS = sorted(Path(__file__).resolve().parent.parent.glob("specs/*.stl"))
+SPECS = PAPER_SPEC_PATHS
 
 # Few distinct window shapes and trace lengths: eager JAX compiles every primitive once per
 # shape, so this is what keeps 1000 eager formulas fast. Between them they still cover empty

@@ -20,8 +20,9 @@ import pytest
 
 from mastl_cli.dsl import parse_spec
 from mastl_cli.stl import BIG, compile_spec, smooth_error_bound
+from tests.conftest import PAPER_SPEC_PATHS
 
-SPECS = sorted(Path(__file__).resolve().parent.parent.glob("specs/*.stl"))
+SPECS = PAPER_SPEC_PATHS
 OPERATORS = ("logsumexp", "softmax")
 TEMPERATURES = (1.0, 10.0, 100.0, 1000.0)
 # the window shapes of tests/test_stl_robustness.py, so that a joint run shares compilations

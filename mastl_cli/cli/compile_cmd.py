@@ -29,10 +29,15 @@ def compile_command(
         "logsumexp", "--operator", metavar="OP",
         help="Smooth max/min: logsumexp, or softmax (the softmax-weighted mean of the "
              "paper's code)."),
+    spec_name: Optional[str] = typer.Option(
+        None, "--spec-name", metavar="NAME",
+        help="With --trace, the named spec to score it on (required for a file with named "
+             "specs, `spec NAME = ...`)."),
     as_json: bool = typer.Option(False, "--json",
                                  help="Print one JSON object on stdout instead of text."),
 ):
-    """Check a spec and print its formula (constants folded), regions, horizon and plan.
+    """Check a spec and print its formula (constants folded), regions, horizon and plan; for a
+    file with named specs, each one with its horizon.
 
     With --trace, print the robustness of the trace at t=0 (exact, or smooth with --smooth).
     Errors in the file are shown as FILE:LINE:COL with the line and a caret.
@@ -54,6 +59,11 @@ def compile_command(
         else:
             _print_spec(spec)
         return
+    if spec.is_team and spec_name is None:
+        raise MastlError(f"{spec_path} holds named specs ({', '.join(spec.names)}); say which "
+                         "one to score the trace on with --spec-name NAME")
+    if spec_name is not None:
+        spec = spec.member(spec_name)
     values = read_trace(trace)
     if len(values) != spec.plan.length + 1:
         notes.print(f"note: the trace has {len(values)} rows; the plan has "
@@ -68,6 +78,7 @@ def compile_command(
             "operator": None if smooth is None else operator,
             "steps": len(values),
             "spec": str(spec_path),
+            "spec_name": spec_name,
             "sha256": spec.sha256,
         })
         return
@@ -90,7 +101,13 @@ def _print_spec(spec: s.Spec) -> None:
     console = stdout_console()
     horizon = spec.horizon
     console.print(f"[bold]spec[/bold] {spec.filename}  (sha256 {spec.sha256[:12]})")
-    console.print(f"formula: {s.format_formula(spec.formula)}")
+    if spec.is_team:
+        for name, formula in zip(spec.names, spec.formulas):
+            reach = s.horizon(formula)
+            console.print(f"spec {name}: {s.format_formula(formula)}  (horizon "
+                          f"{'unbounded' if reach is None else reach} plan steps)")
+    else:
+        console.print(f"formula: {s.format_formula(spec.formula)}")
     console.print(f"plan:    length {spec.plan.length} ({spec.plan.length + 1} waypoints "
                   f"0..{spec.plan.length}), interval {spec.plan.interval} env steps")
     console.print(f"horizon: {'unbounded' if horizon is None else horizon} plan steps")

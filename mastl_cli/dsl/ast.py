@@ -136,6 +136,8 @@ class RegionDef(Node):
 @dataclass(frozen=True)
 class SpecDef(Node):
     formula: Node
+    name: str | None = None  # `spec NAME = ...`; None for the unnamed `spec = ...`
+    name_span: Span | None = None
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,7 @@ class _Scope:
     lets: dict[str, s.Formula]
     regions: dict[str, s.Region]
     defined_later: dict[str, Span]
+    specs: dict[str, Span]  # named specs defined so far
 
 
 class _Checker:
@@ -111,6 +112,9 @@ class _Checker:
                              "move its definition above this line")
         if name == UNBOUNDED:
             raise self.error("'inf' may only be the upper bound of a time interval", node.span)
+        if name in scope.specs:
+            raise self.error(f"'{name}' is a named spec, not a formula", node.span,
+                             "to share a formula between specs, define it with let")
         known = [*scope.constants, *scope.lets, *scope.regions, *SIGNALS]
         raise self.unknown(name, node.span, scope, "name", known)
 
@@ -255,8 +259,9 @@ class _Checker:
         for statement in tree.statements:
             if isinstance(statement, (ast.ConstDef, ast.LetDef, ast.RegionDef)):
                 later.setdefault(statement.name, statement.span)
-        scope = _Scope({}, {}, {}, later)
-        plan = formula = None
+        scope = _Scope({}, {}, {}, later, {})
+        plan = None
+        specs: dict[str | None, tuple[s.Formula, Span]] = {}  # name (None: unnamed) -> formula
         first_definition: dict[str, Span] = {}
         for statement in tree.statements:
             if isinstance(statement, (ast.ConstDef, ast.LetDef, ast.RegionDef)):
@@ -281,29 +286,61 @@ class _Checker:
                     if plan is not None:
                         raise self.error("the plan is set twice", statement.span)
                     plan = self.plan(statement, scope)
-                case ast.SpecDef(formula=value):
-                    if formula is not None:
-                        raise self.error("'spec =' appears twice", statement.span,
-                                         "combine the formulas with and")
-                    formula = self.formula(value, scope)
+                case ast.SpecDef():
+                    self.spec_statement(statement, scope, specs)
         end = tree.span
-        if formula is None:
+        if not specs:
             raise self.error("the file has no 'spec = ...' line", end,
                              "add one, like: spec = eventually[0, 5] in(A)")
         if plan is None:
             raise self.error("the file has no 'plan' line", end,
                              "add one, like: plan length = 15, interval = 20")
+        names = tuple(name for name in specs if name is not None)
+        formulas = tuple(formula for formula, _ in specs.values())
         warnings = []
-        reach = s.horizon(formula)
-        if reach is not None and reach > plan.length:
-            warnings.append(f"{self.filename}: the formula reads {reach} steps ahead but the "
-                            f"plan has {plan.length}; windows past waypoint {plan.length} are "
-                            "cut off")
-        return s.Spec(formula=formula, plan=plan, regions=tuple(scope.regions.values()),
+        for name, formula in zip(names or (None,), formulas):
+            reach = s.horizon(formula)
+            if reach is not None and reach > plan.length:
+                which = "the formula" if name is None else f"spec '{name}'"
+                warnings.append(f"{self.filename}: {which} reads {reach} steps ahead but the "
+                                f"plan has {plan.length}; windows past waypoint {plan.length} "
+                                "are cut off")
+        return s.Spec(formulas=formulas, plan=plan, regions=tuple(scope.regions.values()),
                       constants=tuple(scope.constants.items()), source=self.source,
                       filename=self.filename,
                       sha256=hashlib.sha256(self.source.encode()).hexdigest(),
-                      warnings=tuple(warnings))
+                      warnings=tuple(warnings), names=names)
+
+    def spec_statement(self, statement: ast.SpecDef, scope: _Scope,
+                       specs: dict[str | None, tuple[s.Formula, Span]]) -> None:
+        """Adds `spec = F` or `spec NAME = F` to `specs`: one unnamed spec, or named ones."""
+        name = statement.name
+        where = statement.span if name is None else statement.name_span
+        if name is None and None in specs:
+            raise self.error("'spec =' appears twice", statement.span,
+                             "combine the formulas with and")
+        if name is None and specs:
+            line = next(iter(specs.values()))[1].line
+            raise self.error(f"an unnamed 'spec =' in a file with named specs (the first on "
+                             f"line {line})", statement.span,
+                             "a file holds one unnamed spec or named ones: name this one, "
+                             "like spec crew_a = ...")
+        if name is not None and None in specs:
+            line = specs[None][1].line
+            raise self.error(f"a named spec in a file whose unnamed 'spec =' is on line "
+                             f"{line}", where,
+                             "a file holds one unnamed spec or named ones: name that one "
+                             "too, like spec crew_a = ...")
+        if name is not None and name in specs:
+            raise self.error(f"spec '{name}' is already defined on line {specs[name][1].line}",
+                             where)
+        if name is not None and name in SIGNALS:
+            raise self.error(f"'{name}' is reserved", where,
+                             "x and y are the agent's position")
+        formula = self.formula(statement.formula, scope)
+        specs[name] = (formula, statement.span)
+        if name is not None:
+            scope.specs[name] = statement.span
 
 
 def check(tree: ast.File, source: str, filename: str = "<spec>") -> s.Spec:

@@ -146,7 +146,9 @@ class _ToAst(Transformer):
                              tuple(arguments))
 
     def spec_def(self, children):
-        (formula,) = _meaningful(children)
+        *name, formula = _meaningful(children)
+        if name:
+            return ast.SpecDef(_union(children), formula, str(name[0]), _token_span(name[0]))
         return ast.SpecDef(_union(children), formula)
 
     def start(self, children):

@@ -68,17 +68,29 @@ def formula_to_dict(formula: s.Formula) -> dict:
     return data
 
 
+def _horizon(value: int | None) -> int | str:
+    return "inf" if value is None else value
+
+
 def spec_to_dict(spec: s.Spec) -> dict:
-    horizon = spec.horizon
-    return {
+    """The file as JSON-ready data: `formula_text` and `formula` for its unnamed spec, or
+    `specs` (name, horizon, formula_text, formula; file order) for its named ones."""
+    data = {
         "file": spec.filename,
         "sha256": spec.sha256,
         "plan": {"length": spec.plan.length, "interval": spec.plan.interval,
                  "waypoints": spec.plan.length + 1},
-        "horizon": "inf" if horizon is None else horizon,
+        "horizon": _horizon(spec.horizon),
         "constants": dict(spec.constants),
         "regions": [region_to_dict(region) for region in spec.regions],
-        "formula_text": s.format_formula(spec.formula),
-        "formula": formula_to_dict(spec.formula),
-        "warnings": list(spec.warnings),
     }
+    if spec.is_team:
+        data["specs"] = [{"name": name, "horizon": _horizon(s.horizon(formula)),
+                          "formula_text": s.format_formula(formula),
+                          "formula": formula_to_dict(formula)}
+                         for name, formula in zip(spec.names, spec.formulas)]
+    else:
+        data["formula_text"] = s.format_formula(spec.formula)
+        data["formula"] = formula_to_dict(spec.formula)
+    data["warnings"] = list(spec.warnings)
+    return data

@@ -6,9 +6,10 @@ Formula nodes are frozen dataclasses; their spans (ignored by ==) point back int
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
-from mastl_cli.errors import Span
+from mastl_cli.errors import Span, SpecTeamError
 
 _NOWHERE = Span(0, 0, 0, 0, 0, 0)
 
@@ -162,7 +163,10 @@ class PlanSettings:
 
 @dataclass(frozen=True)
 class Spec:
-    formula: Formula
+    """A checked file. Its formulas: the one of `spec = ...`, which every agent plans for, or
+    one per `spec NAME = ...` in file order (`names`), each for a sub-team of the agents."""
+
+    formulas: tuple[Formula, ...]
     plan: PlanSettings
     regions: tuple[Region, ...]
     constants: tuple[tuple[str, float], ...]
@@ -170,11 +174,37 @@ class Spec:
     filename: str
     sha256: str
     warnings: tuple[str, ...] = ()
+    names: tuple[str, ...] = ()  # the named specs' names; () for the unnamed spec
+
+    @property
+    def is_team(self) -> bool:
+        """Whether the file holds named specs (one per sub-team) rather than one spec."""
+        return bool(self.names)
+
+    @property
+    def formula(self) -> Formula:
+        """The formula every agent plans for (a file with named specs has none: see member)."""
+        if self.is_team:
+            raise SpecTeamError(
+                f"{self.filename} holds named specs ({', '.join(self.names)}), one per "
+                "sub-team; name one (--spec-name) or give the team's composition (--team)")
+        return self.formulas[0]
+
+    def member(self, name: str) -> Spec:
+        """The named spec `name` of a team file as a spec of its own (same plan, regions,
+        constants and text, so the same sha256)."""
+        if name not in self.names:
+            known = ", ".join(self.names) if self.names else "none: it has one unnamed spec"
+            raise SpecTeamError(f"{self.filename} has no spec named '{name}' (its named "
+                                f"specs: {known})")
+        return dataclasses.replace(self, formulas=(self.formulas[self.names.index(name)],),
+                                   names=())
 
     @property
     def horizon(self) -> int | None:
-        """Steps of trace the formula reads beyond t (None: unbounded)."""
-        return horizon(self.formula)
+        """Steps of trace the formulas read beyond t, the most of any (None: unbounded)."""
+        parts = [horizon(formula) for formula in self.formulas]
+        return None if None in parts else max(parts)
 
 
 def horizon(formula: Formula) -> int | None:
