@@ -17,6 +17,15 @@ def refine_option():
              "their exact robustness. planning_time_s includes it. Default 50; 0: off.")
 
 
+def team_option():
+    """--team of `mastl plan` and `mastl eval` (mastl_cli.dsl.team)."""
+    return typer.Option(
+        None, "--team", metavar="NAME=COUNT[,NAME=COUNT...]",
+        help="For a spec file with named specs: how many agents plan for each (the counts add "
+             "up to --n; agents take the specs in order of their index). Default: --n split "
+             "evenly in the file's order, the remainder to the first names.")
+
+
 def refine_steps(refine: int | None, planner: str) -> int:
     """The refinement steps for this planner: 0 for all but the learned ones, the default
     where not given."""

@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from mastl_cli.cli.options import max_rows_option, refine_option, refine_steps
+from mastl_cli.cli.options import max_rows_option, refine_option, refine_steps, team_option
 from mastl_cli.errors import MastlError
 
 LEARNED = ("gnn-ode", "ode")
@@ -51,6 +51,7 @@ def plan_command(
              "M."),
     max_rows: int = max_rows_option(),
     refine: Optional[int] = refine_option(),
+    team: Optional[str] = team_option(),
 ):
     """Plan waypoints for N agents from the episode's random starts and print the plan JSON
     (or write it with -o).
@@ -67,6 +68,13 @@ def plan_command(
     plan_length_m its waypoint path length; stderr shows plan_satisfied_rate (the share with
     robustness > 0) and outside_rate (the share of waypoints beyond the area grown by 0.5 m).
     The same seed gives bit-identical waypoints. The JSON records refine (the steps).
+
+    For a file with named specs (spec NAME = ..., a team with different tasks), --team says
+    how many agents plan for each (default: --n split evenly in the file's order, the
+    remainder to the first names); agents take the specs in order of their index, the JSON
+    records each agent's in agent_specs, and every measure scores an agent on its own spec.
+    milp solves each agent for its own spec, milp-shared shares one plan per spec, ce plans
+    the team jointly.
     """
     from mastl_cli.cli.outputs import check_writable
 
@@ -91,6 +99,7 @@ def plan_command(
     import numpy as np
 
     from mastl_cli.dsl import load_spec
+    from mastl_cli.dsl.team import agent_specs as team_composition
     from mastl_cli.envs import get_env
     from mastl_cli.io.atomic import atomic_write_text
     from mastl_cli.io.plan_json import Plan, plan_to_json
@@ -98,31 +107,40 @@ def plan_command(
     from mastl_cli.planning.measures import plan_measures
 
     spec = load_spec(spec_path)
+    agent_specs = team_composition(spec, n_agents, team)
+    if agent_specs is not None and planner in LEARNED:
+        raise MastlError(f"{spec_path} holds named specs, and a learned planner for a team "
+                         "file is not built yet; plan it with --planner milp or ce")
     env = get_env(env_name)
     params = planning_params(env, obstacles, area)
     episode = planning_episode(env, params, n_agents, seed)
     if planner in MILP:
-        from mastl_cli.planning.milp import MilpConfig, plan_milp, plan_milp_shared
+        from mastl_cli.planning.milp import MilpConfig, plan_milp, plan_milp_shared, plan_milp_team
 
         config = MilpConfig(time_limit_s=time_limit, threads=threads,
                             region_scale=region_scale, margin=margin, area_size=area,
                             max_rows=max_rows)
-        solved = (plan_milp_shared(spec, n_agents, config) if planner == "milp-shared" else
-                  plan_milp(spec, np.asarray(episode.agents[:, :2], np.float64), config))
+        starts = np.asarray(episode.agents[:, :2], np.float64)
+        if agent_specs is not None:
+            solved = plan_milp_team(spec, starts, agent_specs, planner == "milp-shared", config)
+        elif planner == "milp-shared":
+            solved = plan_milp_shared(spec, n_agents, config)
+        else:
+            solved = plan_milp(spec, starts, config)
         waypoints, seconds, status = solved.waypoints, solved.planning_time_s, solved.status
     elif planner == CE:
         from mastl_cli.planning.ce import ce_status
         from mastl_cli.planning.evaluate import ce_planner
         from mastl_cli.planning.timing import time_warm
 
-        timed = time_warm(ce_planner(spec), episode, repeats=1)
+        timed = time_warm(ce_planner(spec, agent_specs=agent_specs), episode, repeats=1)
         waypoints, seconds, status = timed.result.waypoints, timed.mean_s, ce_status(
             timed.result)
     else:
         waypoints, seconds, status = _learned_plan(spec, env, params, episode, planner,
                                                    checkpoint, repeats, refine)
         status = ("ok",) * n_agents
-    measures = plan_measures(spec, waypoints, area)
+    measures = plan_measures(spec, waypoints, area, agent_specs)
     plan = Plan(spec_path=str(spec_path), spec_text=spec.source, env=env.name, seed=seed,
                 interval=spec.plan.interval, planner=planner, area_size=area,
                 obstacle_centers=np.asarray(episode.obstacles.centers, np.float64),
@@ -131,7 +149,8 @@ def plan_command(
                 start_states=np.asarray(episode.agents, np.float64),
                 waypoints=np.asarray(waypoints, np.float64), planning_time_s=seconds,
                 agent_status=status, plan_robustness=tuple(measures.robustness.tolist()),
-                plan_length_m=tuple(measures.length_m.tolist()), refine=refine)
+                plan_length_m=tuple(measures.length_m.tolist()), refine=refine,
+                agent_specs=agent_specs)
     text = plan_to_json(plan)
     typer.echo(f"plan_satisfied_rate {float(measures.satisfied_rate):.3f} "
                f"({int(np.sum(measures.robustness > 0))} of {n_agents} agents' waypoints satisfy "

@@ -76,17 +76,17 @@ def simulate_command(
 
     from mastl_cli import __version__
     from mastl_cli.control import resolve_controller
-    from mastl_cli.dsl import parse_spec
+    from mastl_cli.dsl.team import subteams
     from mastl_cli.io.mcap_log import write_run_mcap
-    from mastl_cli.io.plan_json import read_plan
+    from mastl_cli.io.plan_json import plan_spec, read_plan
     from mastl_cli.io.run_csv import write_run_csv
     from mastl_cli.io.scene import Obstacles, RunLog
     from mastl_cli.sim import agent_outcomes, simulate, summarize
     from mastl_cli.sim.episode import plan_episode
-    from mastl_cli.stl import compile_spec
+    from mastl_cli.stl import compile_agents
 
     plan = read_plan(plan_path)
-    spec = parse_spec(plan.spec_text, plan.spec_path or "<plan spec>")
+    spec = plan_spec(plan)
     episode = plan_episode(plan)
     policy, weights, controller = resolve_controller(controller, episode.env, checkpoint,
                                                      detour, detour_agents)
@@ -95,13 +95,18 @@ def simulate_command(
         rollout = simulate(episode.env, episode.params, batch[0], batch[1], plan.interval,
                            policy, weights, config, record=mcap is not None or csv is not None,
                            on_progress=on_progress)
-    outcome = jax.tree.map(lambda a: a[0], agent_outcomes(rollout.final, compile_spec(spec)))
-    summary = summarize(outcome)
+    outcome = jax.tree.map(lambda a: a[0], agent_outcomes(
+        rollout.final, compile_agents(spec, plan.agent_specs)))
+    teams = subteams(plan.agent_specs, plan.n_agents)
+    by_team = {name: summarize(jax.tree.map(lambda a, agents=agents: a[np.asarray(agents)],
+                                            outcome))
+               for name, agents in teams.items()}
+    summary = by_team["all"]
     if rollout.records is not None:
         records = jax.tree.map(lambda a: np.asarray(a[0]), rollout.records)
         if csv is not None:
             write_run_csv(csv, records.agents, episode.env.state_names, episode.params.dt,
-                          records.target)
+                          records.target, plan.agent_specs)
         if mcap is not None:
             finished = records.target > plan.length
             log = RunLog(
@@ -117,21 +122,31 @@ def simulate_command(
                 metadata={"spec": plan.spec_path, "spec_sha256": plan.spec_sha256,
                           "env": plan.env, "seed": str(plan.seed), "planner": plan.planner,
                           "controller": controller, "finished_agents": finished_agents,
-                          "mastl_version": __version__})
+                          "mastl_version": __version__,
+                          **({} if plan.agent_specs is None else
+                             {"agent_specs": ",".join(plan.agent_specs)})},
+                agent_specs=plan.agent_specs)
             write_run_mcap(mcap, log, every=every)
     if as_json:
-        print_json({**summary.as_dict(), "agents": [
+        team_fields = {} if plan.agent_specs is None else {
+            "subteams": {name: team.as_dict() for name, team in by_team.items()}}
+        print_json({**summary.as_dict(), **team_fields, "agents": [
             {"agent": i, "finished": bool(outcome.finished[i]), "safe": bool(outcome.safe[i]),
              "success": bool(outcome.success[i]),
              "reach_step": int(outcome.reach_step[i]),
-             "robustness": json_number(float(outcome.robustness[i]))}
+             "robustness": json_number(float(outcome.robustness[i])),
+             **({} if plan.agent_specs is None else {"spec": plan.agent_specs[i]})}
             for i in range(plan.n_agents)]})
         return
     table = Table(title=f"{plan.planner} plan, {plan.n_agents} agents, env {plan.env}, "
                         f"seed {plan.seed}, controller {controller}")
-    for column in ("finish rate", "safety rate", "success rate", "ttr (steps)"):
+    shown = by_team if plan.agent_specs is not None else {"all": summary}
+    if plan.agent_specs is not None:
+        table.add_column("subteam")
+    for column in ("agents", "finish rate", "safety rate", "success rate", "ttr (steps)"):
         table.add_column(column, justify="right")
-    table.add_row(f"{summary.finish_rate:.3f}", f"{summary.safety_rate:.3f}",
-                  f"{summary.success_rate:.3f}",
-                  "-" if summary.ttr is None else f"{summary.ttr:.1f}")
+    for name, team in shown.items():
+        table.add_row(*([name] if plan.agent_specs is not None else []), str(team.pairs),
+                      f"{team.finish_rate:.3f}", f"{team.safety_rate:.3f}",
+                      f"{team.success_rate:.3f}", "-" if team.ttr is None else f"{team.ttr:.1f}")
     stdout_console().print(table)

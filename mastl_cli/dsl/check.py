@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 from mastl_cli.dsl import ast
 from mastl_cli.dsl import spec as s
+from mastl_cli.dsl.team import WHOLE_TEAM
 from mastl_cli.errors import Span, SpecSemanticError
 
 SIGNALS = {"x": s.LinearTerm(coeff_x=1.0), "y": s.LinearTerm(coeff_y=1.0)}
@@ -337,6 +338,9 @@ class _Checker:
         if name is not None and name in SIGNALS:
             raise self.error(f"'{name}' is reserved", where,
                              "x and y are the agent's position")
+        if name == WHOLE_TEAM:
+            raise self.error(f"'{name}' is reserved", where,
+                             "results call the whole team 'all'; choose another name")
         formula = self.formula(statement.formula, scope)
         specs[name] = (formula, statement.span)
         if name is not None:

@@ -275,6 +275,7 @@ def _scene_json(log: RunLog) -> str:
         "env": log.env, "dt": log.dt, "agent_radius": log.agent_radius,
         "area_size": log.area_size, "state_names": list(log.state_names),
         "metric_names": list(log.metrics), "waypoints": log.waypoints.tolist(),
+        "agent_specs": None if log.agent_specs is None else list(log.agent_specs),
         "regions": [_region_to_json(region) for region in log.regions],
         "obstacles": {"centers": log.obstacles.centers.tolist(),
                       "half_sizes": log.obstacles.half_sizes.tolist(),
@@ -286,7 +287,7 @@ def _scene_json(log: RunLog) -> str:
 def write_run_mcap(path: str | Path, log: RunLog, every: int = 1) -> None:
     """Write `log` to `path`, publishing every `every`-th row (and the last); atomic."""
     rows = published_rows(len(log.states), every)
-    colors = agent_colors(log.n_agents)
+    colors = agent_colors(log.n_agents, log.agent_specs)
     trail_points = [_flat_points(agent_path) for agent_path in log.positions.transpose(1, 0, 2)]
     stride = trail_stride(len(log.states))
     with atomic_output(path, "wb") as handle:
@@ -395,4 +396,6 @@ def _run_log(scene: dict, metadata: dict, messages: list[tuple[str, bytes]]) -> 
                                obstacles["angles"]),
         metrics={name: np.array([message[name] for message in metrics], dtype=np.float64)
                  for name in scene["metric_names"]},
-        metadata=dict(metadata), steps=np.array(steps, dtype=np.int64))
+        metadata=dict(metadata), steps=np.array(steps, dtype=np.int64),
+        agent_specs=None if scene.get("agent_specs") is None else tuple(
+            str(name) for name in scene["agent_specs"]))

@@ -19,6 +19,8 @@ Schema (format "mastl-plan", version 1; documented in man/mastl-plan.5):
   plan_length_m     optional [n] floats: each agent's waypoint path length
   refine        optional int: Adam steps of test-time refinement the learned plan had (0: the
                 network's plan as it is; absent in older files, read as 0)
+  agent_specs   optional [n] strings: for a spec file with named specs (a team with
+                different tasks), the named spec each agent plans for and is scored on
 """
 
 from __future__ import annotations
@@ -62,6 +64,7 @@ class Plan:
     plan_robustness: tuple[float, ...] | None = None
     plan_length_m: tuple[float, ...] | None = None
     refine: int = 0  # test-time refinement steps (mastl_cli.planning.refine; 0: none)
+    agent_specs: tuple[str, ...] | None = None  # [n]: each agent's named spec (a team file)
 
     def __post_init__(self):
         if not self.spec_sha256:
@@ -108,6 +111,8 @@ def plan_to_dict(plan: Plan) -> dict:
                                    for value in plan.plan_robustness]
     if plan.plan_length_m is not None:
         data["plan_length_m"] = [float(value) for value in plan.plan_length_m]
+    if plan.agent_specs is not None:
+        data["agent_specs"] = list(plan.agent_specs)
     return data
 
 
@@ -181,6 +186,10 @@ def plan_from_dict(data, where: str = "the plan") -> Plan:
         raise PlanError(f"{where}: 'agent_status' must be a list of {n} strings")
     measures = {key: tuple(_array(data, key, (n,), where).tolist()) if key in data else None
                 for key in ("plan_robustness", "plan_length_m")}
+    names = data.get("agent_specs")
+    if names is not None and (not isinstance(names, list) or len(names) != n
+                              or not all(isinstance(name, str) for name in names)):
+        raise PlanError(f"{where}: 'agent_specs' must be a list of {n} spec names")
     plan = Plan(
         spec_path=str(spec.get("path", "")), spec_text=spec["text"],
         env=_field(data, "env", str, where), seed=_field(data, "seed", int, where),
@@ -189,7 +198,8 @@ def plan_from_dict(data, where: str = "the plan") -> Plan:
         obstacle_half_sizes=half_sizes, obstacle_angles=angles, start_states=starts,
         waypoints=waypoints, planning_time_s=_field(data, "planning_time_s", float, where),
         agent_status=None if status is None else tuple(status), **measures,
-        refine=_field(data, "refine", int, where) if "refine" in data else 0)
+        refine=_field(data, "refine", int, where) if "refine" in data else 0,
+        agent_specs=None if names is None else tuple(names))
     if plan.refine < 0:
         raise PlanError(f"{where}: 'refine' must be at least 0")
     recorded = spec.get("sha256")
@@ -199,6 +209,25 @@ def plan_from_dict(data, where: str = "the plan") -> Plan:
     if plan.interval < 1:
         raise PlanError(f"{where}: 'k' must be at least 1")
     return plan
+
+
+def plan_spec(plan: Plan):
+    """The checked spec a plan is for (from its own text), with its agent_specs checked
+    against the spec's names: a plan for a file with named specs names each agent's."""
+    from mastl_cli.dsl import parse_spec
+
+    spec = parse_spec(plan.spec_text, plan.spec_path or "<plan spec>")
+    where = plan.spec_path or "the plan's spec"
+    if spec.is_team and plan.agent_specs is None:
+        raise PlanError(f"{where} holds named specs ({', '.join(spec.names)}) but the plan has "
+                        "no agent_specs saying whose is whose; plan it again with mastl plan")
+    if not spec.is_team and plan.agent_specs is not None:
+        raise PlanError(f"the plan has agent_specs but {where} has one spec for every agent")
+    unknown = sorted(set(plan.agent_specs or ()) - set(spec.names))
+    if unknown:
+        raise PlanError(f"the plan's agent_specs name '{unknown[0]}', which {where} does not "
+                        f"define (its named specs: {', '.join(spec.names)})")
+    return spec
 
 
 def read_plan(path: str | Path) -> Plan:

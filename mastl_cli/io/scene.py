@@ -72,6 +72,7 @@ class RunLog:
     metrics: dict[str, np.ndarray] = field(default_factory=dict)  # name -> [S]
     metadata: dict[str, str] = field(default_factory=dict)
     steps: np.ndarray | None = None  # [S] simulation step of each row; None: 0 .. S - 1
+    agent_specs: tuple[str, ...] | None = None  # [N]: each agent's named spec (a team)
 
     def __post_init__(self):
         states = np.asarray(self.states, dtype=np.float64)
@@ -89,6 +90,9 @@ class RunLog:
         if waypoints.ndim != 3 or waypoints.shape[0] != n_agents or waypoints.shape[2] != 2:
             raise ValueError(f"waypoints must be [{n_agents}, T + 1, 2], got shape "
                              f"{waypoints.shape}")
+        if self.agent_specs is not None and len(self.agent_specs) != n_agents:
+            raise ValueError(f"agent_specs must name {n_agents} specs, got "
+                             f"{len(self.agent_specs)}")
         steps = np.arange(n_rows) if self.steps is None else np.asarray(self.steps)
         steps = steps.astype(np.int64)
         if steps.shape != (n_rows,) or (np.diff(steps) <= 0).any() or (steps < 0).any():
@@ -125,8 +129,13 @@ class RunLog:
         return self.waypoint_index >= self.waypoints.shape[1]
 
 
-def agent_colors(n_agents: int) -> np.ndarray:
-    """[N, 3] RGB in [0, 1]: tab10 while it has enough colours, evenly spaced hues beyond."""
+def agent_colors(n_agents: int, agent_specs: tuple[str, ...] | None = None) -> np.ndarray:
+    """[N, 3] RGB in [0, 1]: tab10 while it has enough colours, evenly spaced hues beyond;
+    for a team with named specs (agent_specs [N]), one colour per spec, so sub-teams show."""
+    if agent_specs is not None:
+        names = list(dict.fromkeys(agent_specs))
+        palette = agent_colors(len(names))
+        return palette[[names.index(name) for name in agent_specs]]
     if n_agents <= 10:
         return np.asarray(matplotlib.colormaps["tab10"].colors[:n_agents]).reshape(-1, 3)
     hues = matplotlib.colormaps["hsv"](np.arange(n_agents) / n_agents)

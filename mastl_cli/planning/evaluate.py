@@ -28,7 +28,7 @@ from mastl_cli.planning.measures import plan_measures
 from mastl_cli.planning.planner import PLANNERS as LEARNED_PLANNERS
 from mastl_cli.planning.timing import time_each, time_warm
 from mastl_cli.sim import FollowConfig, agent_outcomes, simulate, summarize
-from mastl_cli.stl import compile_spec
+from mastl_cli.stl import compile_agents, compile_spec
 
 MILP_PLANNERS = ("milp", "milp-shared")
 ALL_PLANNERS = LEARNED_PLANNERS + MILP_PLANNERS + ("ce",)
@@ -97,9 +97,11 @@ def plan_cell(spec: Spec, env: Env, params: WorldParams, planner: str, episodes:
                      tuple(p.planning_time_s for p in plans), tuple(p.status for p in plans))
 
 
-def ce_planner(spec: Spec, config: CeConfig = CeConfig()) -> Callable:
-    """episode -> CePlan, jitted (one compilation per agent count)."""
-    compiled = compile_spec(spec)
+def ce_planner(spec: Spec, config: CeConfig = CeConfig(),
+               agent_specs: tuple[str, ...] | None = None) -> Callable:
+    """episode -> CePlan, jitted (one compilation per agent count); for a file with named
+    specs, every agent's waypoints on its own (agent_specs [N], the episode's N)."""
+    compiled = compile_agents(spec, agent_specs)
     return jax.jit(lambda episode: plan_ce(compiled, episode, spec.plan.length, config))
 
 

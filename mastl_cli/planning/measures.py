@@ -9,7 +9,7 @@ import jax
 import numpy as np
 
 from mastl_cli.dsl.spec import Spec
-from mastl_cli.stl import compile_spec
+from mastl_cli.stl import compile_agents
 
 # A waypoint counts as outside the workspace beyond the area grown by this much (m): a car
 # may swing a little past the border, but not leave the arena.
@@ -27,11 +27,14 @@ class PlanMeasures(NamedTuple):
         return np.mean(self.robustness > 0, axis=-1)
 
 
-def plan_measures(spec: Spec, waypoints, area_size: float) -> PlanMeasures:
+def plan_measures(spec: Spec, waypoints, area_size: float,
+                  agent_specs: tuple[str, ...] | None = None) -> PlanMeasures:
     """Measures of waypoints [..., N, T+1, 2] (spec time t = waypoint t) on the spec's own
-    regions (a MILP plans with a margin on them; this is the margin it got)."""
+    regions (a MILP plans with a margin on them; this is the margin it got), each agent's on
+    its own named spec where `agent_specs` [N] names them (a file with named specs)."""
     waypoints = np.asarray(waypoints, np.float32)
-    robustness = np.asarray(jax.jit(compile_spec(spec).robustness)(waypoints), np.float64)
+    compiled = compile_agents(spec, agent_specs)
+    robustness = np.asarray(jax.jit(compiled.robustness)(waypoints), np.float64)
     steps = np.diff(waypoints.astype(np.float64), axis=-2)
     length = np.sum(np.linalg.norm(steps, axis=-1), axis=-1)
     low, high = -OUTSIDE_MARGIN, area_size + OUTSIDE_MARGIN

@@ -775,3 +775,27 @@ def plan_milp_shared(spec: s.Spec, n_agents: int, config: MilpConfig = MilpConfi
     return MilpPlan(np.repeat(solution.waypoints[None], n_agents, axis=0),
                     (solution.status,) * n_agents, (solution.rho,) * n_agents,
                     (solution.solve_time_s,), solution.solve_time_s, encode_time)
+
+
+def plan_milp_team(spec: s.Spec, starts, agent_specs: tuple[str, ...], shared: bool = False,
+                   config: MilpConfig = MilpConfig()) -> MilpPlan:
+    """For a file with named specs: each agent for its own (agent_specs [N]), one MILP per
+    agent from its start (plan_milp), or with `shared` one plan per named spec for all of
+    its agents (plan_milp_shared)."""
+    starts = np.asarray(starts, dtype=float).reshape(-1, 2)
+    names = np.asarray(agent_specs)
+    waypoints = np.zeros((len(names), spec.plan.length + 1, 2))
+    status, rho = [""] * len(names), [0.0] * len(names)
+    solve_times, encode_time = [], 0.0
+    for name in dict.fromkeys(agent_specs):
+        agents = np.flatnonzero(names == name)
+        member = spec.member(name)
+        part = plan_milp_shared(member, agents.size, config) if shared else plan_milp(
+            member, starts[agents], config)
+        waypoints[agents] = part.waypoints
+        for slot, agent in enumerate(agents):
+            status[agent], rho[agent] = part.status[slot], part.rho[slot]
+        solve_times.extend(part.solve_times_s)
+        encode_time += part.encode_time_s
+    return MilpPlan(waypoints, tuple(status), tuple(rho), tuple(solve_times),
+                    float(sum(solve_times)), encode_time)

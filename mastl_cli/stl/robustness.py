@@ -27,6 +27,7 @@ from typing import Callable, Literal
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
 
 from mastl_cli.dsl import spec as s
@@ -329,6 +330,43 @@ class CompiledSpec:
 def compile_spec(spec: s.Spec | s.Formula) -> CompiledSpec:
     """The robustness functions of a checked spec (or of a bare formula)."""
     return CompiledSpec(spec.formula if isinstance(spec, s.Spec) else spec)
+
+
+@dataclass(frozen=True)
+class CompiledTeam:
+    """Each agent's robustness on its own spec, for a team with different tasks: agent i of
+    [..., N, time, 2] is scored on members[assignment[i]] (N = len(assignment), fixed)."""
+
+    members: tuple[CompiledSpec, ...]
+    assignment: tuple[int, ...]
+
+    def robustness(self, trajectory, temperature=None,
+                   operator: SmoothOperator = "logsumexp"):
+        """Robustness at t = 0: [..., N]."""
+        position = jnp.asarray(trajectory)
+        if position.ndim < 3 or position.shape[-3] != len(self.assignment):
+            raise TraceError(f"a team's trajectories must have shape [..., {len(self.assignment)}"
+                             f", time, 2] (one per agent); got {tuple(position.shape)}")
+        values = None
+        for index, member in enumerate(self.members):
+            agents = np.flatnonzero(np.asarray(self.assignment) == index)
+            if agents.size == 0:
+                continue
+            part = member.robustness(position[..., agents, :, :], temperature, operator)
+            if values is None:
+                values = jnp.zeros(position.shape[:-2], part.dtype)
+            values = values.at[..., agents].set(part)
+        return values
+
+
+def compile_agents(spec: s.Spec, agent_specs: tuple[str, ...] | None = None
+                   ) -> CompiledSpec | CompiledTeam:
+    """The robustness functions that score each agent on its own spec: the file's one spec
+    (agent_specs None), or, for a file with named specs, agent i's named agent_specs[i]."""
+    if agent_specs is None:
+        return compile_spec(spec)
+    return CompiledTeam(tuple(CompiledSpec(formula) for formula in spec.formulas),
+                        tuple(spec.names.index(name) for name in agent_specs))
 
 
 def smooth_error_bound(formula: s.Formula) -> float:

@@ -1,0 +1,151 @@
+"""Teams with different tasks: named specs, --team compositions, each agent scored on its own
+spec, per-subteam metrics, and the plan, CSV and MCAP files that carry each agent's spec."""
+
+import csv
+import json
+import re
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mastl_cli.dsl import load_spec, parse_spec
+from mastl_cli.dsl.team import agent_specs, even_split, parse_team, subteams
+from mastl_cli.errors import SpecTeamError
+from mastl_cli.io.mcap_log import read_run_mcap
+from mastl_cli.io.plan_json import PlanError, plan_from_dict, plan_spec, read_plan
+from mastl_cli.stl import compile_agents, compile_spec
+from tests.conftest import invoke
+
+ROOT = Path(__file__).resolve().parent.parent
+CREWS = ROOT / "specs" / "crews.stl"
+THREE = """plan length = 4, interval = 5
+region A = box(center=(0, 0), size=1)
+region B = box(center=(2, 2), size=1)
+spec first = eventually in(A)
+spec second = always[0, 2] in(B)
+spec third = eventually in(B) and eventually in(A)
+"""
+
+
+def test_even_split_gives_the_remainder_to_the_first_names():
+    assert even_split(("a", "b", "c"), 8) == {"a": 3, "b": 3, "c": 2}
+    assert even_split(("a", "b"), 1) == {"a": 1, "b": 0}
+    team = parse_spec(THREE, "three.stl")
+    assert agent_specs(team, 5) == ("first", "first", "second", "second", "third")
+    # agents take the specs in order of their index; the file's order, not --team's
+    assert agent_specs(team, 4, "third=1,first=3") == ("first",) * 3 + ("third",)
+    assert parse_team("second=2", team) == {"first": 0, "second": 2, "third": 0}
+    assert agent_specs(load_spec(ROOT / "specs" / "seq.stl"), 4) is None
+
+
+@pytest.mark.parametrize("text, message", [
+    ("first=1,second=1", "add up to 2, not to the 3 agents"),
+    ("first=3,crew=0", "names 'crew', which three.stl does not define (its named specs: "
+                       "first, second, third)"),
+    ("first:3", "'first:3' is not of that form"),
+    ("first=-1,second=4", "'first=-1' is not of that form"),
+    ("first=1,first=2", "gives 'first' twice"),
+])
+def test_a_wrong_team_is_one_sentence(text, message):
+    with pytest.raises(SpecTeamError, match=re.escape(message)):
+        agent_specs(parse_spec(THREE, "three.stl"), 3, text)
+
+
+def test_team_on_a_file_with_one_spec_is_refused():
+    with pytest.raises(SpecTeamError, match="one spec for every agent"):
+        agent_specs(load_spec(ROOT / "specs" / "seq.stl"), 3, "a=3")
+
+
+def test_subteams_are_all_then_each_spec():
+    assert subteams(("b", "a", "b"), 3) == {"all": [0, 1, 2], "b": [0, 2], "a": [1]}
+    assert subteams(None, 2) == {"all": [0, 1]}
+    with pytest.raises(Exception, match="'all' is reserved"):
+        parse_spec(THREE.replace("spec third", "spec all"))
+
+
+def test_each_agent_is_scored_on_its_own_spec_jitted_and_batched():
+    team = parse_spec(THREE, "three.stl")
+    names = ("third", "first", "second", "first")
+    compiled = compile_agents(team, names)
+    rng = np.random.default_rng(0)
+    plans = jnp.asarray(rng.uniform(-0.5, 2.5, (3, 4, 5, 2)), jnp.float32)  # [B, N, T+1, 2]
+    expected = np.stack([np.asarray(compile_spec(team.member(name)).robustness(plans[:, i]))
+                         for i, name in enumerate(names)], axis=-1)
+    np.testing.assert_allclose(jax.jit(compiled.robustness)(plans), expected, rtol=1e-6)
+    smooth = compiled.robustness(plans, 10.0)
+    np.testing.assert_allclose(smooth[:, 1], compile_spec(team.member("first")).robustness(
+        plans[:, 1], 10.0), rtol=1e-6)
+    gradient = jax.grad(lambda p: compiled.robustness(p, 10.0).sum())(plans)
+    assert bool(jnp.all(jnp.isfinite(gradient)))
+    # an agent's robustness depends on its own waypoints only
+    assert float(jnp.abs(jax.grad(lambda p: compiled.robustness(p, 10.0)[0, 0])(plans)[0, 1:]
+                         ).max()) == 0.0
+
+
+@pytest.fixture(scope="module")
+def team_run(tmp_path_factory):
+    """A MILP plan of specs/crews.stl for 3 si agents (shuttle 1, survey 2), simulated."""
+    root = tmp_path_factory.mktemp("team")
+    plan_path, csv_path, mcap_path = root / "plan.json", root / "run.csv", root / "run.mcap"
+    planned = invoke("plan", CREWS, "--env", "si", "--n", 3, "--planner", "milp", "--team",
+                     "shuttle=1,survey=2", "--time-limit", 2, "-o", plan_path)
+    assert planned.exit_code == 0, planned.output
+    simulated = invoke("simulate", plan_path, "--controller", "nominal", "--json", "--csv",
+                       csv_path, "--mcap", mcap_path)
+    assert simulated.exit_code == 0, simulated.output
+    return plan_path, json.loads(simulated.stdout), csv_path, mcap_path
+
+
+def test_a_team_plan_names_each_agents_spec_and_scores_it_on_its_own(team_run):
+    plan_path, _, _, _ = team_run
+    plan = read_plan(plan_path)
+    assert plan.agent_specs == ("shuttle", "survey", "survey")
+    spec = plan_spec(plan)
+    for agent, name in enumerate(plan.agent_specs):
+        own = float(compile_spec(spec.member(name)).robustness(plan.waypoints[agent]))
+        assert plan.plan_robustness[agent] == pytest.approx(own, abs=1e-5)
+        assert own > 0  # the MILP planned each agent for its own spec
+    other = float(compile_spec(spec.member("survey")).robustness(plan.waypoints[0]))
+    assert other < 0  # the shuttle's plan does not do the survey
+
+
+def test_simulate_reports_each_subteam_and_writes_each_agents_spec(team_run):
+    _, result, csv_path, mcap_path = team_run
+    assert list(result["subteams"]) == ["all", "shuttle", "survey"]
+    assert [result["subteams"][name]["pairs"] for name in ("all", "shuttle", "survey")] == [
+        3, 1, 2]
+    agents = result["agents"]
+    assert [agent["spec"] for agent in agents] == ["shuttle", "survey", "survey"]
+    survey = [agent["success"] for agent in agents if agent["spec"] == "survey"]
+    assert result["subteams"]["survey"]["success_rate"] == pytest.approx(np.mean(survey))
+    assert result["success_rate"] == pytest.approx(np.mean([a["success"] for a in agents]))
+    with open(csv_path, newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    assert {(row["agent"], row["spec"]) for row in rows} == {
+        ("0", "shuttle"), ("1", "survey"), ("2", "survey")}
+    log = read_run_mcap(mcap_path)
+    assert log.agent_specs == ("shuttle", "survey", "survey")
+    assert log.metadata["agent_specs"] == "shuttle,survey,survey"
+
+
+def test_a_plan_whose_agent_specs_do_not_fit_its_spec_is_refused(team_run):
+    plan_path, _, _, _ = team_run
+    data = json.loads(plan_path.read_text())
+    data["agent_specs"] = ["shuttle", "survey", "patrol"]
+    with pytest.raises(PlanError, match="name 'patrol'"):
+        plan_spec(plan_from_dict(data))
+    del data["agent_specs"]
+    with pytest.raises(PlanError, match="no agent_specs"):
+        plan_spec(plan_from_dict(data))
+    data["agent_specs"] = ["shuttle"]
+    with pytest.raises(PlanError, match="a list of 3 spec names"):
+        plan_from_dict(data)
+
+
+def test_learned_planners_refuse_a_team_file_in_one_sentence():
+    result = invoke("plan", CREWS, "--env", "si", "--n", 2)
+    assert result.exit_code == 2 and "Traceback" not in result.output
+    assert "milp or ce" in result.stderr
