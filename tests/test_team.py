@@ -149,3 +149,6 @@ def test_learned_planners_refuse_a_team_file_in_one_sentence():
     result = invoke("plan", CREWS, "--env", "si", "--n", 2)
     assert result.exit_code == 2 and "Traceback" not in result.output
     assert "milp or ce" in result.stderr
+    for command in (["train", CREWS, "--env", "si"], ["eval", "--env", "si", "--spec", CREWS]):
+        refused = invoke(*command)
+        assert refused.exit_code == 2 and "named specs" in refused.stderr

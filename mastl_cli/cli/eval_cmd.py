@@ -112,6 +112,11 @@ def eval_command(
     env = get_env(env_name)
     specs = [load_spec(path) for path in
              (spec_paths or [SPECS_DIR / f"{name}.stl" for name in PAPER_SPECS])]
+    teams = [spec.filename for spec in specs if spec.is_team]
+    if teams:
+        raise MastlError(f"{teams[0]} holds named specs (a team), which mastl eval does not "
+                         "run yet; plan it with mastl plan --team and score it with mastl "
+                         "simulate")
     names = [spec_name(spec) for spec in specs]
     if len(set(names)) != len(names):
         raise MastlError("two --spec files share a name; rows are keyed by the file's stem")

@@ -77,6 +77,9 @@ def train_command(
     )
 
     spec = load_spec(spec_path)
+    if spec.is_team:
+        raise MastlError(f"{spec_path} holds named specs (a team), and a planner for a team "
+                         "file is not built yet; plan it with mastl plan --planner milp or ce")
     env = get_env(env_name)
     if checkpoint_every < 1 or (n_agents is not None and n_agents < 1):
         raise MastlError("--n and --checkpoint-every must be >= 1")
