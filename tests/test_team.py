@@ -87,11 +87,14 @@ def test_each_agent_is_scored_on_its_own_spec_jitted_and_batched():
 
 @pytest.fixture(scope="module")
 def team_run(tmp_path_factory):
-    """A MILP plan of specs/crews.stl for 3 si agents (shuttle 1, survey 2), simulated."""
+    """A MILP plan of THREE for 3 si agents (first 1, second 2, third none), simulated (a
+    short plan: the run is 5 k T = 100 steps)."""
     root = tmp_path_factory.mktemp("team")
-    plan_path, csv_path, mcap_path = root / "plan.json", root / "run.csv", root / "run.mcap"
-    planned = invoke("plan", CREWS, "--env", "si", "--n", 3, "--planner", "milp", "--team",
-                     "shuttle=1,survey=2", "--time-limit", 2, "-o", plan_path)
+    spec_path, plan_path = root / "three.stl", root / "plan.json"
+    csv_path, mcap_path = root / "run.csv", root / "run.mcap"
+    spec_path.write_text(THREE)
+    planned = invoke("plan", spec_path, "--env", "si", "--n", 3, "--planner", "milp", "--team",
+                     "first=1,second=2", "--time-limit", 2, "-o", plan_path)
     assert planned.exit_code == 0, planned.output
     simulated = invoke("simulate", plan_path, "--controller", "nominal", "--json", "--csv",
                        csv_path, "--mcap", mcap_path)
@@ -102,45 +105,45 @@ def team_run(tmp_path_factory):
 def test_a_team_plan_names_each_agents_spec_and_scores_it_on_its_own(team_run):
     plan_path, _, _, _ = team_run
     plan = read_plan(plan_path)
-    assert plan.agent_specs == ("shuttle", "survey", "survey")
+    assert plan.agent_specs == ("first", "second", "second")
     spec = plan_spec(plan)
     for agent, name in enumerate(plan.agent_specs):
         own = float(compile_spec(spec.member(name)).robustness(plan.waypoints[agent]))
         assert plan.plan_robustness[agent] == pytest.approx(own, abs=1e-5)
         assert own > 0  # the MILP planned each agent for its own spec
-    other = float(compile_spec(spec.member("survey")).robustness(plan.waypoints[0]))
-    assert other < 0  # the shuttle's plan does not do the survey
+    other = float(compile_spec(spec.member("first")).robustness(plan.waypoints[1]))
+    assert other < 0  # the second crew's plan (hold B) does not visit A
 
 
 def test_simulate_reports_each_subteam_and_writes_each_agents_spec(team_run):
     _, result, csv_path, mcap_path = team_run
-    assert list(result["subteams"]) == ["all", "shuttle", "survey"]
-    assert [result["subteams"][name]["pairs"] for name in ("all", "shuttle", "survey")] == [
+    assert list(result["subteams"]) == ["all", "first", "second"]
+    assert [result["subteams"][name]["pairs"] for name in ("all", "first", "second")] == [
         3, 1, 2]
     agents = result["agents"]
-    assert [agent["spec"] for agent in agents] == ["shuttle", "survey", "survey"]
-    survey = [agent["success"] for agent in agents if agent["spec"] == "survey"]
-    assert result["subteams"]["survey"]["success_rate"] == pytest.approx(np.mean(survey))
+    assert [agent["spec"] for agent in agents] == ["first", "second", "second"]
+    second = [agent["success"] for agent in agents if agent["spec"] == "second"]
+    assert result["subteams"]["second"]["success_rate"] == pytest.approx(np.mean(second))
     assert result["success_rate"] == pytest.approx(np.mean([a["success"] for a in agents]))
     with open(csv_path, newline="") as handle:
         rows = list(csv.DictReader(handle))
     assert {(row["agent"], row["spec"]) for row in rows} == {
-        ("0", "shuttle"), ("1", "survey"), ("2", "survey")}
+        ("0", "first"), ("1", "second"), ("2", "second")}
     log = read_run_mcap(mcap_path)
-    assert log.agent_specs == ("shuttle", "survey", "survey")
-    assert log.metadata["agent_specs"] == "shuttle,survey,survey"
+    assert log.agent_specs == ("first", "second", "second")
+    assert log.metadata["agent_specs"] == "first,second,second"
 
 
 def test_a_plan_whose_agent_specs_do_not_fit_its_spec_is_refused(team_run):
     plan_path, _, _, _ = team_run
     data = json.loads(plan_path.read_text())
-    data["agent_specs"] = ["shuttle", "survey", "patrol"]
+    data["agent_specs"] = ["first", "second", "patrol"]
     with pytest.raises(PlanError, match="name 'patrol'"):
         plan_spec(plan_from_dict(data))
     del data["agent_specs"]
     with pytest.raises(PlanError, match="no agent_specs"):
         plan_spec(plan_from_dict(data))
-    data["agent_specs"] = ["shuttle"]
+    data["agent_specs"] = ["first"]
     with pytest.raises(PlanError, match="a list of 3 spec names"):
         plan_from_dict(data)
 
