@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mastl_cli.dsl import Spec, parse_spec
 from mastl_cli.errors import MastlError, read_user_file
 
 FORMAT = "mastl-plan"
@@ -211,11 +212,9 @@ def plan_from_dict(data, where: str = "the plan") -> Plan:
     return plan
 
 
-def plan_spec(plan: Plan):
+def plan_spec(plan: Plan) -> Spec:
     """The checked spec a plan is for (from its own text), with its agent_specs checked
     against the spec's names: a plan for a file with named specs names each agent's."""
-    from mastl_cli.dsl import parse_spec
-
     spec = parse_spec(plan.spec_text, plan.spec_path or "<plan spec>")
     where = plan.spec_path or "the plan's spec"
     if spec.is_team and plan.agent_specs is None:
