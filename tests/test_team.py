@@ -72,17 +72,18 @@ def test_each_agent_is_scored_on_its_own_spec_jitted_and_batched():
     compiled = compile_agents(team, names)
     rng = np.random.default_rng(0)
     plans = jnp.asarray(rng.uniform(-0.5, 2.5, (3, 4, 5, 2)), jnp.float32)  # [B, N, T+1, 2]
-    expected = np.stack([np.asarray(compile_spec(team.member(name)).robustness(plans[:, i]))
-                         for i, name in enumerate(names)], axis=-1)
-    np.testing.assert_allclose(jax.jit(compiled.robustness)(plans), expected, rtol=1e-6)
-    smooth = compiled.robustness(plans, 10.0)
-    np.testing.assert_allclose(smooth[:, 1], compile_spec(team.member("first")).robustness(
-        plans[:, 1], 10.0), rtol=1e-6)
-    gradient = jax.grad(lambda p: compiled.robustness(p, 10.0).sum())(plans)
+    # each member on its own agents' plans, exact and smooth, one jitted call per member
+    members = {name: jax.jit(lambda p, name=name: jnp.stack([
+        compile_spec(team.member(name)).robustness(p),
+        compile_spec(team.member(name)).robustness(p, 10.0)])) for name in set(names)}
+    expected = np.stack([members[name](plans[:, i]) for i, name in enumerate(names)], axis=-1)
+    both = jax.jit(lambda p: jnp.stack([compiled.robustness(p), compiled.robustness(p, 10.0)]))
+    np.testing.assert_allclose(both(plans), expected, rtol=1e-6)
+    # an agent's robustness depends on its own waypoints only, and its gradient is finite
+    gradient = jax.jit(jax.grad(lambda p: compiled.robustness(p, 10.0)[0, 0]))(plans)
     assert bool(jnp.all(jnp.isfinite(gradient)))
-    # an agent's robustness depends on its own waypoints only
-    assert float(jnp.abs(jax.grad(lambda p: compiled.robustness(p, 10.0)[0, 0])(plans)[0, 1:]
-                         ).max()) == 0.0
+    assert float(jnp.abs(gradient[0, 0]).max()) > 0
+    assert float(jnp.abs(gradient[0, 1:]).max()) == 0.0 and float(jnp.abs(gradient[1:]).max()) == 0
 
 
 @pytest.fixture(scope="module")
