@@ -20,6 +20,7 @@ from mastl_cli.errors import MastlError
 from mastl_cli.io.eval_csv import (
     EPISODE_COLUMNS,
     SUMMARY_COLUMNS,
+    TEAM_COLUMNS,
     CellSummary,
     EpisodeRow,
     EvalFileError,
@@ -285,7 +286,8 @@ def sweep() -> list[EpisodeRow]:
 def test_episode_columns():
     assert EPISODE_COLUMNS[:10] == ("spec", "env", "n", "seed", "planner", "planning_time_s",
                                     "finish_rate", "safety_rate", "success_rate", "ttr")
-    assert tuple(field.name for field in fields(EpisodeRow)) == EPISODE_COLUMNS
+    # a run of a spec file with named specs adds the team columns (others leave them out)
+    assert tuple(field.name for field in fields(EpisodeRow)) == EPISODE_COLUMNS + TEAM_COLUMNS
 
 
 def test_episodes_round_trip_exactly(tmp_path):

@@ -14,6 +14,7 @@ import pytest
 from mastl_cli.dsl import load_spec, parse_spec
 from mastl_cli.dsl.team import agent_specs, even_split, parse_team, subteams
 from mastl_cli.errors import SpecTeamError
+from mastl_cli.io.eval_csv import read_episodes
 from mastl_cli.io.mcap_log import read_run_mcap
 from mastl_cli.io.plan_json import PlanError, plan_from_dict, plan_spec, read_plan
 from mastl_cli.stl import compile_agents, compile_spec
@@ -149,10 +150,40 @@ def test_a_plan_whose_agent_specs_do_not_fit_its_spec_is_refused(team_run):
         plan_from_dict(data)
 
 
-def test_learned_planners_refuse_a_team_file_in_one_sentence():
+def test_eval_writes_a_row_per_episode_for_all_and_each_subteam(tmp_path):
+    spec_path = tmp_path / "three.stl"
+    spec_path.write_text(THREE)
+    out = tmp_path / "run"
+    args = ["eval", "--env", "si", "--spec", spec_path, "--n", 3, "--seeds", 2, "--planner",
+            "milp", "--controller", "nominal", "--time-limit", 1, "--out", out, "--no-plots"]
+    result = invoke(*args)
+    assert result.exit_code == 0, result.output
+    rows = read_episodes(out / "episodes.csv")
+    subteams_written = ["all", "first", "second", "third"]
+    assert [(row.seed, row.subteam) for row in rows] == [
+        (seed, name) for seed in (0, 1) for name in subteams_written]
+    assert {row.team for row in rows} == {"first=1,second=1,third=1"}
+    for seed in (0, 1):
+        by = {row.subteam: row for row in rows if row.seed == seed}
+        # one agent per spec: the whole team's rates are the mean of its sub-teams'
+        for metric in ("finish_rate", "safety_rate", "success_rate", "plan_satisfied_rate"):
+            assert getattr(by["all"], metric) == pytest.approx(np.mean(
+                [getattr(by[name], metric) for name in ("first", "second", "third")]))
+        assert len({by[name].planning_time_s for name in subteams_written}) == 1
+    with open(out / "summary.csv", newline="") as handle:
+        summary = list(csv.DictReader(handle))
+    assert [row["subteam"] for row in summary] == subteams_written
+    assert "subteam" in result.stdout
+    again = invoke(*args, "--resume", "--team", "first=2,second=1")
+    assert again.exit_code == 2 and "team=first=1,second=1,third=1" in again.stderr
+
+
+def test_learned_planners_refuse_a_team_file_in_one_sentence(tmp_path):
     result = invoke("plan", CREWS, "--env", "si", "--n", 2)
     assert result.exit_code == 2 and "Traceback" not in result.output
     assert "milp or ce" in result.stderr
-    for command in (["train", CREWS, "--env", "si"], ["eval", "--env", "si", "--spec", CREWS]):
+    for command in (["train", CREWS, "--env", "si"],
+                    ["eval", "--env", "si", "--spec", CREWS, "--n", 2, "--planner", "ode",
+                     "--out", tmp_path / "run"]):
         refused = invoke(*command)
         assert refused.exit_code == 2 and "named specs" in refused.stderr

@@ -7,7 +7,7 @@ from typing import List, Optional
 
 import typer
 
-from mastl_cli.cli.options import max_rows_option, refine_option, refine_steps
+from mastl_cli.cli.options import max_rows_option, refine_option, refine_steps, team_option
 from mastl_cli.errors import MastlError
 
 SPECS_DIR = Path(__file__).resolve().parents[2] / "specs"
@@ -63,6 +63,7 @@ def eval_command(
     plots: bool = typer.Option(True, "--plots/--no-plots", help="Draw the bar charts."),
     refine: Optional[int] = refine_option(),
     max_rows: int = max_rows_option(),
+    team: Optional[str] = team_option(),
 ):
     """Run every combination of spec, N and planner over the same seeds with the GCBF+
     controller filtered by its learned CBF (gcbf+qp, or --controller), write
@@ -76,6 +77,12 @@ def eval_command(
     the spec, exact robustness > 0), plan_length_m (the agents' mean waypoint path length)
     and outside_rate (the share of waypoints beyond the area grown by 0.5 m). Ctrl-C keeps
     the finished cells; --resume skips the rows already written.
+
+    A spec file with named specs (a team with different tasks) is split as --team says
+    (default: each --n evenly, in the file's order); each agent is scored on its own spec,
+    and every episode has a row for the whole team (subteam all) and one per named spec,
+    with the composition in the team column. The milp planners solve each agent for its own
+    spec, ce the team jointly.
     """
     if seeds < 1 or obstacles < 0 or not time_limit > 0 or threads < 1 or (refine or 0) < 0 \
             or max_rows < 1:
@@ -86,6 +93,7 @@ def eval_command(
     from mastl_cli.cli.progress import progress_bar
     from mastl_cli.control import resolve_controller
     from mastl_cli.dsl import load_spec
+    from mastl_cli.dsl.team import agent_specs, team_text
     from mastl_cli.envs import get_env
     from mastl_cli.io.eval_csv import (
         EpisodeRow,
@@ -101,6 +109,7 @@ def eval_command(
     from mastl_cli.planning.episodes import planning_params
     from mastl_cli.planning.evaluate import (
         ALL_PLANNERS,
+        LEARNED_PLANNERS,
         evaluate_cell,
         milp_solves,
         spec_name,
@@ -112,11 +121,6 @@ def eval_command(
     env = get_env(env_name)
     specs = [load_spec(path) for path in
              (spec_paths or [SPECS_DIR / f"{name}.stl" for name in PAPER_SPECS])]
-    teams = [spec.filename for spec in specs if spec.is_team]
-    if teams:
-        raise MastlError(f"{teams[0]} holds named specs (a team), which mastl eval does not "
-                         "run yet; plan it with mastl plan --team and score it with mastl "
-                         "simulate")
     names = [spec_name(spec) for spec in specs]
     if len(set(names)) != len(names):
         raise MastlError("two --spec files share a name; rows are keyed by the file's stem")
@@ -125,9 +129,19 @@ def eval_command(
         if planner not in ALL_PLANNERS:
             raise MastlError(f"unknown planner '{planner}'; choose from "
                              f"{', '.join(ALL_PLANNERS)}")
+    learned = [planner for planner in planners if planner in LEARNED_PLANNERS]
+    teams = [spec.filename for spec in specs if spec.is_team]
+    if teams and learned:
+        raise MastlError(f"{teams[0]} holds named specs, and a learned planner for a team file "
+                         f"is not built yet; evaluate it with --planner milp, milp-shared or "
+                         f"ce, not {learned[0]}")
     n_values = list(dict.fromkeys(n_values or [8, 16, 32]))
     if min(n_values) < 1:
         raise MastlError("--n must be at least 1")
+    # each agent's named spec per (spec, N), for files with named specs (None otherwise)
+    compositions = {(names[i], n): agent_specs(spec, n, team)
+                    for i, spec in enumerate(specs) for n in n_values}
+    team_texts = {key: team_text(assigned) for key, assigned in compositions.items()}
     part, parts = parse_shard(shard) if shard else (1, 1)
     controller, weights, controller_kind = resolve_controller(controller_name, env,
                                                               controller_checkpoint)
@@ -137,15 +151,15 @@ def eval_command(
                          "another --out")
     out.mkdir(parents=True, exist_ok=True)
     rows = read_episodes(episodes_path) if resume and episodes_path.exists() else []
-    def settings(planner: str) -> str:
+    def settings(planner: str, composition: str) -> str:
         return run_settings(obstacles, controller_kind, finished_agents,
-                            refine_steps(refine, planner))
+                            refine_steps(refine, planner), composition)
 
     for row in rows:
-        if row.settings != settings(row.planner):
+        expected = settings(row.planner, team_texts.get((row.spec, row.n), row.team))
+        if row.settings != expected:
             raise MastlError(f"{episodes_path} holds episodes run with {row.settings}, not "
-                             f"{settings(row.planner)}; resume with those options or choose "
-                             "another --out")
+                             f"{expected}; resume with those options or choose another --out")
     done = done_keys(rows)
     jobs = select_shard([(i, n, planner, seed) for i in range(len(specs)) for n in n_values
                          for planner in planners for seed in range(seeds)], part, parts)
@@ -175,12 +189,13 @@ def eval_command(
             refined = refine_steps(refine, planner)
             scores = evaluate_cell(specs[i], env, params, planner, n, cell_seeds, controller,
                                    weights, checkpoint=checkpoint, milp_config=milp_config,
-                                   follow=follow, refine=refined)
+                                   follow=follow, refine=refined,
+                                   agent_specs=compositions[(names[i], n)])
             rows += [EpisodeRow(names[i], env.name, n, s.seed, planner, s.planning_time_s,
                                 s.finish_rate, s.safety_rate, s.success_rate, s.ttr,
                                 obstacles, controller_kind, finished_agents,
                                 s.plan_satisfied_rate, s.plan_length_m, s.outside_rate,
-                                refined)
+                                refined, s.subteam, team_texts[(names[i], n)])
                      for s in scores]
             write_episodes(episodes_path, rows)
             finished += len(cell_seeds)
@@ -251,6 +266,7 @@ def _report(summaries, specs, out: Path, plots: bool, obstacles: int | None) -> 
 
     from mastl_cli.cli.render import stdout_console
     from mastl_cli.dsl import load_spec
+    from mastl_cli.dsl.team import WHOLE_TEAM
     from mastl_cli.io.paper_tables import load_paper_results
     from mastl_cli.planning.evaluate import spec_name
 
@@ -263,29 +279,34 @@ def _report(summaries, specs, out: Path, plots: bool, obstacles: int | None) -> 
     horizons = {spec_name(spec): 5 * spec.plan.interval * spec.plan.length for spec in specs}
     console = stdout_console()
     planners = list(dict.fromkeys(s.planner for s in summaries))
+    subteams = any(s.subteam != WHOLE_TEAM for s in summaries)
     for metric, title in METRICS:
         table = Table(title=f"{title}: ours / paper")
         table.add_column("env")
         table.add_column("spec")
         table.add_column("N", justify="right")
+        if subteams:
+            table.add_column("subteam")
         for planner in planners:
             table.add_column(planner, justify="right")
-        by_cell = {(s.env, s.spec, s.n): {} for s in summaries}
+        by_cell = {(s.env, s.spec, s.n, s.subteam): {} for s in summaries}
         for s in summaries:
-            by_cell[(s.env, s.spec, s.n)][s.planner] = s
-        for (env, spec, n), cell in by_cell.items():
+            by_cell[(s.env, s.spec, s.n, s.subteam)][s.planner] = s
+        for (env, spec, n, subteam), cell in by_cell.items():
             texts = []
             for planner in planners:
                 summary = cell.get(planner)
                 ours = None if summary is None else summary.mean(metric)
-                published = paper.get((spec, env, n, planner, metric))
+                # the paper's specs are one task for every agent: only the whole team compares
+                published = (paper.get((spec, env, n, planner, metric))
+                             if subteam == WHOLE_TEAM else None)
                 texts.append(_pair(metric, ours, published, horizons.get(spec)))
-            table.add_row(env, spec, str(n), *texts)
+            table.add_row(env, spec, str(n), *([subteam] if subteams else []), *texts)
         console.print(table)
     if plots:
         from mastl_cli.io.eval_plots import plot_summary
 
-        written = plot_summary(summaries, out, paper)
+        written = plot_summary([s for s in summaries if s.subteam == WHOLE_TEAM], out, paper)
         typer.echo(f"charts: {', '.join(str(p) for p in written)}", err=True)
 
 

@@ -56,6 +56,14 @@ def agent_specs(spec: Spec, n_agents: int, team: str | None = None) -> tuple[str
     return tuple(name for name, count in counts.items() for _ in range(count))
 
 
+def team_text(names: tuple[str, ...] | None) -> str:
+    """A composition as --team writes it (each named spec's count, in first-seen order), from
+    agent_specs `names`; "" for one spec for every agent."""
+    if names is None:
+        return ""
+    return ",".join(f"{name}={names.count(name)}" for name in dict.fromkeys(names))
+
+
 def subteams(names: tuple[str, ...] | None, n_agents: int) -> dict[str, list[int]]:
     """The agents' indices by sub-team: "all" (every agent), then, for a team (`names`, its
     agent_specs), each named spec's agents in the order the names first appear."""
@@ -65,4 +73,4 @@ def subteams(names: tuple[str, ...] | None, n_agents: int) -> dict[str, list[int
     return groups
 
 
-__all__ = ["WHOLE_TEAM", "agent_specs", "even_split", "parse_team", "subteams"]
+__all__ = ["WHOLE_TEAM", "agent_specs", "even_split", "parse_team", "subteams", "team_text"]

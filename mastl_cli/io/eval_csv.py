@@ -29,13 +29,19 @@ EPISODE_COLUMNS = ("spec", "env", "n", "seed", "planner", "planning_time_s", "fi
 # Older files hold a prefix of the columns: without finished_agents (every agent stopped when
 # it finished), without the plan measures (read as unknown), or without refine (plans were
 # never refined: 0).
+# Runs of a spec file with named specs add these (files without them: one spec for every
+# agent, subteam all and team "")
+TEAM_COLUMNS = ("subteam", "team")
+_ALL_COLUMNS = EPISODE_COLUMNS + TEAM_COLUMNS
 _OLDEST_COLUMNS = EPISODE_COLUMNS[:12]
 RATE_COLUMNS = ("finish_rate", "safety_rate", "success_rate", "plan_satisfied_rate",
                 "outside_rate")
 _OPTIONAL_COLUMNS = ("ttr", "plan_satisfied_rate", "plan_length_m", "outside_rate")
 
 EpisodeKey = tuple[str, str, int, str, int]  # (spec, env, n, planner, seed)
+RowKey = tuple[str, str, int, str, int, str]  # an episode's key and its row's subteam
 CellKey = tuple[str, str, int, str]  # (spec, env, n, planner)
+WHOLE_TEAM = "all"  # the subteam of every agent (mastl_cli.dsl.team.WHOLE_TEAM)
 
 T = TypeVar("T")
 
@@ -70,10 +76,19 @@ class EpisodeRow:
     plan_length_m: float | None = None  # mean over the agents
     outside_rate: float | None = None
     refine: int = 0  # test-time refinement steps of learned plans (mastl_cli.planning.refine)
+    # a spec file with named specs has a row per episode for all agents and one per named
+    # spec's agents (subteam); team is the composition, like shuttle=4,survey=4 ("" for one
+    # spec for every agent)
+    subteam: str = WHOLE_TEAM
+    team: str = ""
 
     @property
     def key(self) -> EpisodeKey:
         return (self.spec, self.env, self.n, self.planner, self.seed)
+
+    @property
+    def row_key(self) -> RowKey:
+        return (*self.key, self.subteam)
 
     @property
     def cell(self) -> CellKey:
@@ -81,18 +96,22 @@ class EpisodeRow:
 
     @property
     def settings(self) -> str:
-        return run_settings(self.obstacles, self.controller, self.finished_agents, self.refine)
+        return run_settings(self.obstacles, self.controller, self.finished_agents, self.refine,
+                            self.team)
 
 
 _INT_COLUMNS = ("n", "seed", "obstacles", "refine")
-_TEXT_COLUMNS = ("spec", "env", "planner", "controller", "finished_agents")
+_TEXT_COLUMNS = ("spec", "env", "planner", "controller", "finished_agents", "subteam")
+_MAY_BE_EMPTY = ("team",)
 
 
 def write_episodes(path: str | Path, rows: Iterable[EpisodeRow]) -> None:
     """Write the rows in canonical order, atomically. Identical duplicates are written once;
     two different rows for one episode are an EvalFileError."""
-    _write_csv(path, EPISODE_COLUMNS, [astuple(row) for row in _canonical(
-        (row, "the rows to write") for row in rows)])
+    rows = _canonical((row, "the rows to write") for row in rows)
+    teams = any(row.subteam != WHOLE_TEAM or row.team for row in rows)
+    columns = _ALL_COLUMNS if teams else EPISODE_COLUMNS
+    _write_csv(path, columns, [astuple(row)[:len(columns)] for row in rows])
 
 
 def read_episodes(path: str | Path) -> list[EpisodeRow]:
@@ -105,8 +124,9 @@ def read_episodes(path: str | Path) -> list[EpisodeRow]:
         if header is None:
             raise EvalFileError(f"episodes file {path} is empty; its first line must be the "
                                 f"header {','.join(EPISODE_COLUMNS)}")
-        known = len(_OLDEST_COLUMNS) <= len(header) <= len(EPISODE_COLUMNS)
-        if not known or tuple(header) != EPISODE_COLUMNS[:len(header)]:
+        known = (len(_OLDEST_COLUMNS) <= len(header) <= len(EPISODE_COLUMNS)
+                 or tuple(header) == _ALL_COLUMNS)
+        if not known or tuple(header) != _ALL_COLUMNS[:len(header)]:
             raise EvalFileError(f"{path}:1: the header is {','.join(header)}, not the episodes "
                                 f"header {','.join(EPISODE_COLUMNS)}")
         return [_parse_episode(path, reader.line_num, cells, tuple(header))
@@ -122,21 +142,25 @@ def merge_episode_files(paths: Iterable[str | Path]) -> list[EpisodeRow]:
 
 
 def done_keys(rows: Iterable[EpisodeRow]) -> set[EpisodeKey]:
-    """The (spec, env, n, planner, seed) of every row: the episodes --resume skips."""
+    """The (spec, env, n, planner, seed) of every row: the episodes --resume skips (an
+    episode's sub-team rows are written with its all row, at once)."""
     return {row.key for row in rows}
 
 
 def _canonical(sourced_rows: Iterable[tuple[EpisodeRow, str]]) -> list[EpisodeRow]:
-    kept: dict[EpisodeKey, tuple[EpisodeRow, str]] = {}
+    kept: dict[RowKey, tuple[EpisodeRow, str]] = {}
     for row, source in sourced_rows:
-        first, first_source = kept.setdefault(row.key, (row, source))
+        first, first_source = kept.setdefault(row.row_key, (row, source))
         if first != row:
             where = (f"twice in {source}" if source == first_source
                      else f"in {first_source} and in {source}")
+            subteam = "" if row.subteam == WHOLE_TEAM else f" subteam={row.subteam}"
             raise EvalFileError(f"episode spec={row.spec} env={row.env} n={row.n} "
-                                f"planner={row.planner} seed={row.seed} is {where} with "
-                                "different values")
-    return [kept[key][0] for key in sorted(kept)]
+                                f"planner={row.planner} seed={row.seed}{subteam} is {where} "
+                                "with different values")
+    # each episode's all row first, then its sub-teams
+    order = sorted(kept, key=lambda key: (*key[:5], key[5] != WHOLE_TEAM, key[5]))
+    return [kept[key][0] for key in order]
 
 
 def _parse_episode(path: Path, line: int, cells: list[str],
@@ -146,7 +170,9 @@ def _parse_episode(path: Path, line: int, cells: list[str],
                             f"names {len(columns)} columns")
     values = {}
     for name, cell in zip(columns, cells):
-        if name in _TEXT_COLUMNS:
+        if name in _MAY_BE_EMPTY:
+            values[name] = cell
+        elif name in _TEXT_COLUMNS:
             if not cell:
                 raise EvalFileError(f"{path}:{line}: column {name} is empty")
             values[name] = cell
@@ -210,6 +236,8 @@ class CellSummary:
     outside_rate_std: float | None = None
     # every episode of a cell ran with the same settings (run_settings), obstacles among them
     obstacles: int = 0
+    subteam: str = WHOLE_TEAM  # the agents summarised: all, or one named spec's
+    team: str = ""  # the composition, for a spec file with named specs
 
     @property
     def cell(self) -> CellKey:
@@ -225,16 +253,19 @@ class CellSummary:
 SUMMARY_COLUMNS = tuple(field.name for field in fields(CellSummary))
 
 
-def run_settings(obstacles: int, controller: str, finished_agents: str, refine: int = 0) -> str:
+def run_settings(obstacles: int, controller: str, finished_agents: str, refine: int = 0,
+                 team: str = "") -> str:
     """What, besides the cell, decides an episode's numbers: the episodes of one cell must
     agree on it for their mean to mean anything."""
     return (f"obstacles={obstacles} controller={controller} finished_agents={finished_agents}"
-            + (f" refine={refine}" if refine else ""))
+            + (f" refine={refine}" if refine else "") + (f" team={team}" if team else ""))
 
 
 def summarize_cells(rows: Iterable[EpisodeRow]) -> list[CellSummary]:
-    """One summary per (spec, env, n, planner), sorted by it. A cell whose episodes were run
-    with different settings (run_settings) is an EvalFileError."""
+    """One summary per (spec, env, n, planner) and subteam, sorted by the cell, all first. A
+    cell whose episodes were run with different settings (run_settings) is an
+    EvalFileError."""
+    rows = list(rows)
     cells: dict[CellKey, list[EpisodeRow]] = {}
     for row in rows:
         cells.setdefault(row.cell, []).append(row)
@@ -245,7 +276,14 @@ def summarize_cells(rows: Iterable[EpisodeRow]) -> list[CellSummary]:
                                 f"planner={planner} were run with different settings "
                                 f"({'; '.join(settings)}); keep each setting in its own "
                                 "folder")
-    return [_summarize(cell, cells[cell]) for cell in sorted(cells)]
+    summaries = []
+    for cell in sorted(cells):
+        by_subteam: dict[str, list[EpisodeRow]] = {}
+        for row in cells[cell]:
+            by_subteam.setdefault(row.subteam, []).append(row)
+        summaries += [_summarize(cell, by_subteam[subteam]) for subteam in
+                      sorted(by_subteam, key=lambda name: (name != WHOLE_TEAM, name))]
+    return summaries
 
 
 def write_summary(path: str | Path, summaries: Iterable[CellSummary]) -> None:
@@ -263,7 +301,8 @@ def _summarize(cell: CellKey, rows: list[EpisodeRow]) -> CellSummary:
     times = [row.planning_time_s for row in rows]
     return CellSummary(*cell, episodes=len(rows), planning_time_s_median=float(np.median(times)),
                        ttr_episodes=sum(row.ttr is not None for row in rows),
-                       obstacles=rows[0].obstacles, **stats)
+                       obstacles=rows[0].obstacles, subteam=rows[0].subteam,
+                       team=rows[0].team, **stats)
 
 
 def _write_csv(path: str | Path, header: Sequence[str], rows: Iterable[tuple]) -> None:

@@ -19,6 +19,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from mastl_cli.dsl.spec import Spec
+from mastl_cli.dsl.team import WHOLE_TEAM, subteams
 from mastl_cli.envs import Env, EnvState, WorldParams
 from mastl_cli.errors import MastlError
 from mastl_cli.planning.ce import CeConfig, ce_status, plan_ce
@@ -28,7 +29,7 @@ from mastl_cli.planning.measures import plan_measures
 from mastl_cli.planning.planner import PLANNERS as LEARNED_PLANNERS
 from mastl_cli.planning.timing import time_each, time_warm
 from mastl_cli.sim import FollowConfig, agent_outcomes, simulate, summarize
-from mastl_cli.stl import compile_agents, compile_spec
+from mastl_cli.stl import compile_agents
 
 MILP_PLANNERS = ("milp", "milp-shared")
 ALL_PLANNERS = LEARNED_PLANNERS + MILP_PLANNERS + ("ce",)
@@ -42,6 +43,8 @@ class CellPlans:
 
 
 class EpisodeScore(NamedTuple):
+    """One episode's figures over the agents of one sub-team (all of them: "all")."""
+
     seed: int
     planning_time_s: float
     finish_rate: float
@@ -51,22 +54,29 @@ class EpisodeScore(NamedTuple):
     plan_satisfied_rate: float  # share of agents whose waypoints satisfy the spec
     plan_length_m: float  # mean over agents of the waypoint path length
     outside_rate: float  # share of waypoints beyond the area grown by OUTSIDE_MARGIN
+    subteam: str = WHOLE_TEAM
 
 
 def plan_cell(spec: Spec, env: Env, params: WorldParams, planner: str, episodes: EnvState,
               *, checkpoint: Path | None = None, milp_config=None,
-              timing_repeats: int = 10, refine: int = 0) -> CellPlans:
+              timing_repeats: int = 10, refine: int = 0,
+              agent_specs: tuple[str, ...] | None = None) -> CellPlans:
     """Plans for a batch of episodes [S, N, ...]. Learned planners: one vmapped call for the
     waypoints, then each episode's warm planning time (mean of `timing_repeats` runs of that
     episode alone). MILP: each episode's time is the sum of its cold per-agent solves; the
     shared plan does not depend on the starts, so it is solved once and every episode is
     charged that solve. `refine`: test-time refinement steps of learned plans (timed with
     them). CE: each episode planned alone, its time that one warm run (the first episode is
-    run once more to compile)."""
+    run once more to compile). For a file with named specs, `agent_specs` [N] names each
+    agent's; the MILPs plan each agent for its own, CE the team jointly."""
     n_episodes = episodes.agents.shape[0]
+    if agent_specs is not None and planner in LEARNED_PLANNERS:
+        raise MastlError(f"{spec.filename} holds named specs, and a learned planner for a team "
+                         "file is not built yet; evaluate it with --planner milp, milp-shared "
+                         "or ce")
     if planner == "ce":
-        timed = time_each(ce_planner(spec), [jax.tree.map(lambda a: a[i], episodes)
-                                             for i in range(n_episodes)])
+        timed = time_each(ce_planner(spec, agent_specs=agent_specs),
+                          [jax.tree.map(lambda a: a[i], episodes) for i in range(n_episodes)])
         return CellPlans(np.stack([np.asarray(t.result.waypoints) for t in timed]),
                          tuple(t.mean_s for t in timed),
                          tuple(ce_status(t.result) for t in timed))
@@ -83,11 +93,17 @@ def plan_cell(spec: Spec, env: Env, params: WorldParams, planner: str, episodes:
     if planner not in MILP_PLANNERS:
         raise MastlError(f"unknown planner '{planner}'; choose one of "
                          f"{', '.join(ALL_PLANNERS)}")
-    from mastl_cli.planning.milp import MilpConfig, plan_milp, plan_milp_shared
+    from mastl_cli.planning.milp import MilpConfig, plan_milp, plan_milp_shared, plan_milp_team
 
     config = milp_config or MilpConfig(area_size=params.area_size)
     n_agents = episodes.agents.shape[1]
-    if planner == "milp-shared":
+    if agent_specs is not None:
+        starts = np.asarray(episodes.agents[..., :2], np.float64)
+        shared = planner == "milp-shared"
+        plans = ([plan_milp_team(spec, starts[0], agent_specs, True, config)] * n_episodes
+                 if shared else [plan_milp_team(spec, starts[i], agent_specs, False, config)
+                                 for i in range(n_episodes)])
+    elif planner == "milp-shared":
         shared = plan_milp_shared(spec, n_agents, config)
         plans = [shared] * n_episodes
     else:
@@ -124,9 +140,11 @@ def _episode_sharding(n_episodes: int) -> NamedSharding | None:
 def run_episodes(env: Env, params: WorldParams, spec: Spec, episodes: EnvState,
                  waypoints: np.ndarray, controller: Callable, controller_weights,
                  follow: FollowConfig = FollowConfig(),
-                 on_progress: Callable[[int, int], None] | None = None):
+                 on_progress: Callable[[int, int], None] | None = None,
+                 agent_specs: tuple[str, ...] | None = None):
     """Closed loop for a batch of episodes, sharded over the devices when there are several;
-    returns per-(episode, agent) outcomes [S, N]."""
+    returns per-(episode, agent) outcomes [S, N], each agent scored on its own spec where
+    `agent_specs` [N] names them."""
     n_episodes = episodes.agents.shape[0]
     padded = n_episodes
     sharding = None
@@ -139,7 +157,7 @@ def run_episodes(env: Env, params: WorldParams, spec: Spec, episodes: EnvState,
         batch = jax.device_put(batch, sharding)
     rollout = simulate(env, params, batch[0], batch[1], spec.plan.interval, controller,
                        controller_weights, follow, on_progress=on_progress)
-    outcome = agent_outcomes(rollout.final, compile_spec(spec))
+    outcome = agent_outcomes(rollout.final, compile_agents(spec, agent_specs))
     return jax.tree.map(lambda a: np.asarray(a)[:n_episodes], outcome)
 
 
@@ -147,23 +165,28 @@ def evaluate_cell(spec: Spec, env: Env, params: WorldParams, planner: str, n_age
                   seeds: list[int], controller: Callable, controller_weights, *,
                   checkpoint: Path | None = None, milp_config=None,
                   follow: FollowConfig = FollowConfig(), timing_repeats: int = 10,
-                  on_progress: Callable[[int, int], None] | None = None, refine: int = 0
-                  ) -> list[EpisodeScore]:
+                  on_progress: Callable[[int, int], None] | None = None, refine: int = 0,
+                  agent_specs: tuple[str, ...] | None = None) -> list[EpisodeScore]:
+    """Every episode's figures, seed by seed: over all agents, and for a file with named
+    specs (`agent_specs` [N], each agent's) also over each spec's sub-team."""
     episodes = planning_episodes(env, params, n_agents, seeds)
     plans = plan_cell(spec, env, params, planner, episodes, checkpoint=checkpoint,
                       milp_config=milp_config, timing_repeats=timing_repeats,
-                      refine=refine)
-    measures = plan_measures(spec, plans.waypoints, params.area_size)
+                      refine=refine, agent_specs=agent_specs)
+    measures = plan_measures(spec, plans.waypoints, params.area_size, agent_specs)
     outcome = run_episodes(env, params, spec, episodes, plans.waypoints, controller,
-                           controller_weights, follow, on_progress)
+                           controller_weights, follow, on_progress, agent_specs)
     scores = []
     for i, seed in enumerate(seeds):
-        summary = summarize(jax.tree.map(lambda a: a[i], outcome))
-        scores.append(EpisodeScore(seed, plans.planning_time_s[i], summary.finish_rate,
-                                   summary.safety_rate, summary.success_rate, summary.ttr,
-                                   float(measures.satisfied_rate[i]),
-                                   float(np.mean(measures.length_m[i])),
-                                   float(measures.outside_rate[i])))
+        for subteam, agents in subteams(agent_specs, n_agents).items():
+            agents = np.asarray(agents)
+            summary = summarize(jax.tree.map(lambda a: a[i][agents], outcome))
+            scores.append(EpisodeScore(seed, plans.planning_time_s[i], summary.finish_rate,
+                                       summary.safety_rate, summary.success_rate, summary.ttr,
+                                       float(np.mean(measures.robustness[i][agents] > 0)),
+                                       float(np.mean(measures.length_m[i][agents])),
+                                       float(np.mean(measures.agent_outside_rate[i][agents])),
+                                       subteam))
     return scores
 
 

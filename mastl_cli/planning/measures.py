@@ -19,7 +19,12 @@ OUTSIDE_MARGIN = 0.5
 class PlanMeasures(NamedTuple):
     robustness: np.ndarray  # [..., N]: exact robustness of each agent's waypoints
     length_m: np.ndarray  # [..., N]: the waypoint path's length
-    outside_rate: np.ndarray  # [...]: share of waypoints outside the grown area
+    agent_outside_rate: np.ndarray  # [..., N]: share of its waypoints outside the grown area
+
+    @property
+    def outside_rate(self) -> np.ndarray:
+        """[...]: share of all waypoints outside the grown area."""
+        return np.mean(self.agent_outside_rate, axis=-1)
 
     @property
     def satisfied_rate(self) -> np.ndarray:
@@ -39,7 +44,7 @@ def plan_measures(spec: Spec, waypoints, area_size: float,
     length = np.sum(np.linalg.norm(steps, axis=-1), axis=-1)
     low, high = -OUTSIDE_MARGIN, area_size + OUTSIDE_MARGIN
     outside = np.any((waypoints < low) | (waypoints > high), axis=-1)  # [..., N, T+1]
-    return PlanMeasures(robustness, length, np.mean(outside, axis=(-2, -1)))
+    return PlanMeasures(robustness, length, np.mean(outside, axis=-1))
 
 
 __all__ = ["OUTSIDE_MARGIN", "PlanMeasures", "plan_measures"]
