@@ -18,7 +18,7 @@ from mastl_cli.io.eval_csv import read_episodes
 from mastl_cli.io.mcap_log import read_run_mcap
 from mastl_cli.io.plan_json import PlanError, plan_from_dict, plan_spec, read_plan
 from mastl_cli.stl import compile_agents, compile_spec
-from tests.conftest import invoke
+from tests.conftest import TINY_MODELS, invoke
 
 ROOT = Path(__file__).resolve().parent.parent
 CREWS = ROOT / "specs" / "crews.stl"
@@ -178,12 +178,48 @@ def test_eval_writes_a_row_per_episode_for_all_and_each_subteam(tmp_path):
     assert again.exit_code == 2 and "team=first=1,second=1,third=1" in again.stderr
 
 
-def test_learned_planners_refuse_a_team_file_in_one_sentence(tmp_path):
+def test_a_team_file_needs_a_planner_trained_for_it():
     result = invoke("plan", CREWS, "--env", "si", "--n", 2)
     assert result.exit_code == 2 and "Traceback" not in result.output
-    assert "milp or ce" in result.stderr
-    for command in (["train", CREWS, "--env", "si"],
-                    ["eval", "--env", "si", "--spec", CREWS, "--n", 2, "--planner", "ode",
-                     "--out", tmp_path / "run"]):
-        refused = invoke(*command)
-        assert refused.exit_code == 2 and "named specs" in refused.stderr
+    assert "mastl train" in result.stderr
+
+
+def test_a_team_planner_is_told_each_agents_spec():
+    from mastl_cli.envs import get_env
+    from mastl_cli.nn.gnn import GnnConfig
+    from mastl_cli.planning.episodes import planning_episode, planning_params
+    from mastl_cli.planning.planner import PlannerConfig, init_planner, plan_waypoints
+
+    env = get_env("si")
+    params = planning_params(env)
+    config = PlannerConfig(gnn=GnnConfig(width=8, layers=1), step_scale=2.5,
+                           spec_names=("first", "second"))
+    weights = init_planner(jax.random.PRNGKey(0), env, config)
+    state = planning_episode(env, params, 3, seed=0)
+    plan = jax.jit(lambda ids: plan_waypoints(weights, state, env, params, config, 4, ids))
+    one, other = plan(jnp.asarray([0, 0, 1])), plan(jnp.asarray([0, 1, 1]))
+    np.testing.assert_array_equal(one[2], other[2])  # same spec, same plan
+    assert float(jnp.abs(one[1] - other[1]).max()) > 1e-6  # its spec changes agent 1's plan
+    with pytest.raises(Exception, match="give each agent's spec"):
+        plan_waypoints(weights, state, env, params, config, 4)
+
+
+@TINY_MODELS
+def test_mastl_train_on_a_team_file_plans_any_composition(tiny_models, tmp_path):
+    spec_path, out = tmp_path / "three.stl", tmp_path / "ode"
+    spec_path.write_text(THREE)
+    trained = invoke("train", spec_path, "--env", "si", "--planner", "ode", "--steps", 2,
+                     "--n", 3, "--set", "training.also_n_agents=[]", "--controller-checkpoint",
+                     tiny_models.controller, "--out", out)
+    assert trained.exit_code == 0, trained.output
+    metadata = json.loads((out / "metadata.json").read_text())
+    assert metadata["network"]["spec_names"] == ["first", "second", "third"]
+    for team in ("first=2,second=1", "third=3"):
+        planned = invoke("plan", spec_path, "--env", "si", "--n", 3, "--planner", "ode",
+                         "--checkpoint", out, "--team", team, "--refine", 0)
+        assert planned.exit_code == 0, planned.output
+        plan = plan_from_dict(json.loads(planned.stdout))
+        assert sum(plan.agent_specs.count(name) for name in ("first", "second", "third")) == 3
+        own = [float(compile_spec(parse_spec(THREE).member(name)).robustness(plan.waypoints[i]))
+               for i, name in enumerate(plan.agent_specs)]
+        np.testing.assert_allclose(plan.plan_robustness, own, atol=1e-5)

@@ -81,8 +81,8 @@ def eval_command(
     A spec file with named specs (a team with different tasks) is split as --team says
     (default: each --n evenly, in the file's order); each agent is scored on its own spec,
     and every episode has a row for the whole team (subteam all) and one per named spec,
-    with the composition in the team column. The milp planners solve each agent for its own
-    spec, ce the team jointly.
+    with the composition in the team column. A learned planner of the file is told each
+    agent's spec, the milp planners solve each agent for its own, ce the team jointly.
     """
     if seeds < 1 or obstacles < 0 or not time_limit > 0 or threads < 1 or (refine or 0) < 0 \
             or max_rows < 1:
@@ -109,7 +109,6 @@ def eval_command(
     from mastl_cli.planning.episodes import planning_params
     from mastl_cli.planning.evaluate import (
         ALL_PLANNERS,
-        LEARNED_PLANNERS,
         evaluate_cell,
         milp_solves,
         spec_name,
@@ -129,12 +128,6 @@ def eval_command(
         if planner not in ALL_PLANNERS:
             raise MastlError(f"unknown planner '{planner}'; choose from "
                              f"{', '.join(ALL_PLANNERS)}")
-    learned = [planner for planner in planners if planner in LEARNED_PLANNERS]
-    teams = [spec.filename for spec in specs if spec.is_team]
-    if teams and learned:
-        raise MastlError(f"{teams[0]} holds named specs, and a learned planner for a team file "
-                         f"is not built yet; evaluate it with --planner milp, milp-shared or "
-                         f"ce, not {learned[0]}")
     n_values = list(dict.fromkeys(n_values or [8, 16, 32]))
     if min(n_values) < 1:
         raise MastlError("--n must be at least 1")

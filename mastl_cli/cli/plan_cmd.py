@@ -73,8 +73,8 @@ def plan_command(
     how many agents plan for each (default: --n split evenly in the file's order, the
     remainder to the first names); agents take the specs in order of their index, the JSON
     records each agent's in agent_specs, and every measure scores an agent on its own spec.
-    milp solves each agent for its own spec, milp-shared shares one plan per spec, ce plans
-    the team jointly.
+    A learned planner of the file (mastl train FILE) is told each agent's spec; milp solves
+    each agent for its own, milp-shared shares one plan per spec, ce plans the team jointly.
     """
     from mastl_cli.cli.outputs import check_writable
 
@@ -108,9 +108,6 @@ def plan_command(
 
     spec = load_spec(spec_path)
     agent_specs = team_composition(spec, n_agents, team)
-    if agent_specs is not None and planner in LEARNED:
-        raise MastlError(f"{spec_path} holds named specs, and a learned planner for a team "
-                         "file is not built yet; plan it with --planner milp or ce")
     env = get_env(env_name)
     params = planning_params(env, obstacles, area)
     episode = planning_episode(env, params, n_agents, seed)
@@ -138,7 +135,7 @@ def plan_command(
             timed.result)
     else:
         waypoints, seconds, status = _learned_plan(spec, env, params, episode, planner,
-                                                   checkpoint, repeats, refine)
+                                                   checkpoint, repeats, refine, agent_specs)
         status = ("ok",) * n_agents
     measures = plan_measures(spec, waypoints, area, agent_specs)
     plan = Plan(spec_path=str(spec_path), spec_text=spec.source, env=env.name, seed=seed,
@@ -162,10 +159,12 @@ def plan_command(
         atomic_write_text(output, text)
 
 
-def _learned_plan(spec, env, params, episode, planner, checkpoint, repeats, refine):
+def _learned_plan(spec, env, params, episode, planner, checkpoint, repeats, refine,
+                  agent_specs):
     from mastl_cli.planning.checkpoints import load_learned_planner
     from mastl_cli.planning.timing import time_warm
 
-    plan, weights = load_learned_planner(spec, env, params, planner, checkpoint, refine)
+    plan, weights = load_learned_planner(spec, env, params, planner, checkpoint, refine,
+                                         agent_specs)
     timed = time_warm(plan, weights, episode, repeats=repeats)
     return timed.result, timed.mean_s, None

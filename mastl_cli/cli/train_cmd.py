@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Optional, Tuple
 
@@ -77,9 +78,6 @@ def train_command(
     )
 
     spec = load_spec(spec_path)
-    if spec.is_team:
-        raise MastlError(f"{spec_path} holds named specs (a team), and a planner for a team "
-                         "file is not built yet; plan it with mastl plan --planner milp or ce")
     env = get_env(env_name)
     if checkpoint_every < 1 or (n_agents is not None and n_agents < 1):
         raise MastlError("--n and --checkpoint-every must be >= 1")
@@ -100,6 +98,8 @@ def train_command(
         planner_config, config = recipe_configs(
             env, recipe_file, {k: v for k, v in given.items() if v is not None},
             list(settings or []))
+        # a team file's planner is told each agent's spec among the file's names
+        planner_config = dataclasses.replace(planner_config, spec_names=spec.names)
         if out is None:
             out = shipped_planner_dir(spec, env.name, planner_config.kind)
             out.mkdir(parents=True, exist_ok=True)

@@ -10,6 +10,7 @@ import dataclasses
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 
 from mastl_cli.dsl.spec import Spec
 from mastl_cli.envs import Env, WorldParams
@@ -20,7 +21,7 @@ from mastl_cli.planning.losses import LossContext, workspace_bounds
 from mastl_cli.planning.planner import PlannerConfig, init_planner, plan_waypoints
 from mastl_cli.planning.refine import refine_waypoints
 from mastl_cli.planning.train_config import PlannerTrainConfig
-from mastl_cli.stl import compile_spec
+from mastl_cli.stl import compile_agents
 
 KIND = "planner"
 SHIPPED = Path(__file__).resolve().parents[2] / "checkpoints" / "planner"
@@ -41,7 +42,8 @@ def network_metadata(config: PlannerConfig) -> dict:
 
 def config_from_metadata(network: dict) -> PlannerConfig:
     return PlannerConfig(**{**network, "gnn": GnnConfig(**network["gnn"]),
-                            "ode_hidden": tuple(network["ode_hidden"])})
+                            "ode_hidden": tuple(network["ode_hidden"]),
+                            "spec_names": tuple(network.get("spec_names", ()))})
 
 
 def spec_metadata(spec: Spec) -> dict:
@@ -85,11 +87,14 @@ def resolve_planner_checkpoint(spec: Spec, env: Env, planner: str,
 
 
 def load_learned_planner(spec: Spec, env: Env, params: WorldParams, planner: str,
-                         checkpoint: Path | None = None, refine: int = 0):
+                         checkpoint: Path | None = None, refine: int = 0,
+                         agent_specs: tuple[str, ...] | None = None):
     """(plan, weights) for a learned planner of kind `planner`: plan(weights, state) is the
     jitted waypoints [N, T+1, 2] of one episode; the checkpoint is the given or shipped one.
     With `refine` > 0, the network's plan is refined by that many Adam steps on the
-    checkpoint's own training loss (mastl_cli.planning.refine)."""
+    checkpoint's own training loss (mastl_cli.planning.refine). For a spec file with named
+    specs, `agent_specs` [N] names each agent's: the planner is told it, and refinement
+    scores each agent on its own."""
     if refine < 0:
         raise MastlError(f"refinement steps must be >= 0, got {refine}")
     directory = resolve_planner_checkpoint(spec, env, planner, checkpoint)
@@ -97,12 +102,15 @@ def load_learned_planner(spec: Spec, env: Env, params: WorldParams, planner: str
     if config.kind != planner:
         raise MastlError(f"checkpoint {directory} is a {config.kind} planner, not {planner}; "
                          f"pass --planner {config.kind} or another checkpoint")
-    context = LossContext(compile_spec(spec), env, params, None, None, spec.plan.interval,
-                          workspace_bounds(spec, params.area_size))
+    spec_ids = None if agent_specs is None else jnp.asarray(
+        [spec.names.index(name) for name in agent_specs], jnp.int32)
+    context = LossContext(compile_agents(spec, agent_specs), env, params, None, None,
+                          spec.plan.interval, workspace_bounds(spec, params.area_size))
     loss_config = _training_config(directory, metadata) if refine else None
 
     def plan(weights, state):
-        waypoints = plan_waypoints(weights, state, env, params, config, spec.plan.length)
+        waypoints = plan_waypoints(weights, state, env, params, config, spec.plan.length,
+                                   spec_ids)
         return refine_waypoints(waypoints, state, context, loss_config, refine).waypoints
 
     return jax.jit(plan), weights

@@ -68,12 +68,9 @@ def plan_cell(spec: Spec, env: Env, params: WorldParams, planner: str, episodes:
     charged that solve. `refine`: test-time refinement steps of learned plans (timed with
     them). CE: each episode planned alone, its time that one warm run (the first episode is
     run once more to compile). For a file with named specs, `agent_specs` [N] names each
-    agent's; the MILPs plan each agent for its own, CE the team jointly."""
+    agent's: a learned planner is told it, the MILPs plan each agent for its own, CE the
+    team jointly."""
     n_episodes = episodes.agents.shape[0]
-    if agent_specs is not None and planner in LEARNED_PLANNERS:
-        raise MastlError(f"{spec.filename} holds named specs, and a learned planner for a team "
-                         "file is not built yet; evaluate it with --planner milp, milp-shared "
-                         "or ce")
     if planner == "ce":
         timed = time_each(ce_planner(spec, agent_specs=agent_specs),
                           [jax.tree.map(lambda a: a[i], episodes) for i in range(n_episodes)])
@@ -82,7 +79,7 @@ def plan_cell(spec: Spec, env: Env, params: WorldParams, planner: str, episodes:
                          tuple(ce_status(t.result) for t in timed))
     if planner in LEARNED_PLANNERS:
         plan_one, weights = load_learned_planner(spec, env, params, planner, checkpoint,
-                                                 refine)
+                                                 refine, agent_specs)
         # one episode per call, as timed: vmapped over a batch, XLA's float results depend on
         # the batch's size, and a shard's plans would differ from the whole run's in the last
         # bits (--shard promises the same files)

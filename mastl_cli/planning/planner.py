@@ -47,8 +47,13 @@ class PlannerConfig:
     # radius of the planning graph (neighbours and LiDAR at t = 0); None: the controller's
     # sensing radius R. At R = 0.5 m an agent of 8 in the 4 m area sees 0.3 others on average
     graph_radius: float | None = None
+    # a planner for a spec file with named specs: their names, in file order; each agent's
+    # is a one-hot [len] input to the GNN-ODE's head and to the ODE, so one planner serves
+    # every composition of the team. (): one spec for every agent
+    spec_names: tuple[str, ...] = ()
 
     def __post_init__(self):
+        object.__setattr__(self, "spec_names", tuple(self.spec_names))  # from JSON
         if self.graph_radius is not None and not self.graph_radius > 0:
             raise MastlError(f"the planning graph's radius must be positive, got "
                              f"{self.graph_radius}")
@@ -67,14 +72,16 @@ class PlannerConfig:
 
 def init_planner(key: Array, env: Env, config: PlannerConfig) -> dict:
     gnn_key, head_key, context_key, ode_key = jax.random.split(key, 4)
-    ode_in = 2 + int(config.time_input) + config.ode_context_dim
+    n_specs = len(config.spec_names)
+    ode_in = 2 + int(config.time_input) + config.ode_context_dim + n_specs
     weights = {"ode": _small_last_layer(ode_key, (ode_in, *config.ode_hidden, 2))}
     if config.uses_gnn:
         edge_dim = env.edge_embedding(jnp.zeros((1, env.state_dim))).shape[-1]
         width = config.gnn.width
         weights["gnn"] = init_gnn(gnn_key, edge_dim, config.gnn)
         # starts near g_0 = p: the first plans are the ODE's, refined from there
-        weights["head"] = _small_last_layer(head_key, (width + env.state_dim, width, 2))
+        weights["head"] = _small_last_layer(head_key, (width + env.state_dim + n_specs, width,
+                                                       2))
         if config.context_dim:
             weights["context"] = init_dense(context_key, width, config.context_dim)
     return weights
@@ -90,17 +97,22 @@ def _small_last_layer(key: Array, sizes: tuple[int, ...]) -> dict:
 
 
 def plan_waypoints(weights: dict, state: EnvState, env: Env, params: WorldParams,
-                   config: PlannerConfig, length: int) -> Array:
-    """Waypoints [N, length + 1, 2] for the agents of one episode (vmap for batches)."""
+                   config: PlannerConfig, length: int, spec_ids: Array | None = None) -> Array:
+    """Waypoints [N, length + 1, 2] for the agents of one episode (vmap for batches); for a
+    planner of named specs, `spec_ids` [N] is each agent's index in config.spec_names."""
     position = state.agents[:, :2]
     n_agents = position.shape[0]
+    if config.spec_names and spec_ids is None:
+        raise MastlError("this planner plans a team with named specs: give each agent's spec")
+    task = (jax.nn.one_hot(spec_ids, len(config.spec_names), dtype=position.dtype)
+            if config.spec_names else jnp.zeros((n_agents, 0), position.dtype))
     if config.uses_gnn:
         # at planning time an agent has no goal yet: its goal slot points at itself
         graph_params = params if config.graph_radius is None else dataclasses.replace(
             params, sensing_radius=config.graph_radius)
         graph = env.graph(state._replace(goals=position), graph_params)
         features = apply_gnn(weights["gnn"], graph)
-        head_in = jnp.concatenate([features, state.agents], axis=-1)
+        head_in = jnp.concatenate([features, state.agents, task], axis=-1)
         start = position + config.step_scale * jnp.tanh(
             apply_mlp(weights["head"], head_in, activate_last=False))
         context = (jnp.tanh(apply_dense(weights["context"], features)) if config.context_dim
@@ -108,6 +120,7 @@ def plan_waypoints(weights: dict, state: EnvState, env: Env, params: WorldParams
     else:
         start = position
         context = jnp.zeros((n_agents, 0), position.dtype)
+    context = jnp.concatenate([context, task], axis=-1)
 
     def step(waypoint, t):
         inputs = [waypoint, context]

@@ -23,6 +23,7 @@ from jax import Array
 
 from mastl_cli.dsl.spec import Spec
 from mastl_cli.envs import Env, EnvState, WorldParams, attach_obstacle_grid
+from mastl_cli.errors import MastlError
 from mastl_cli.io.checkpoint import (
     CheckpointError,
     load_checkpoint,
@@ -55,7 +56,7 @@ from mastl_cli.planning.losses import (
 from mastl_cli.planning.planner import PlannerConfig, init_planner, plan_waypoints
 from mastl_cli.planning.train_config import PlannerTrainConfig
 from mastl_cli.sim import follow_batch, start_following
-from mastl_cli.stl import compile_spec
+from mastl_cli.stl import CompiledTeam, compile_spec
 
 # `mastl train`'s recipe when none is given: the one recipe meant to plan any spec well
 DEFAULT_RECIPE = Path(__file__).resolve().parents[2] / "recipes" / "planner" / "default.yaml"
@@ -110,7 +111,7 @@ class PlannerTrainState(NamedTuple):
     best_iteration: Array
     # with lambda_crowd: the crowd episodes last rolled out and when each of their waypoints
     # was reached (None when off, so the state of a run without it is unchanged)
-    crowd_starts: EnvState | None = None
+    crowd_starts: EnvState | tuple[EnvState, Array] | None = None  # a team's: with its mix
     crowd_times: Array | None = None
 
 
@@ -133,13 +134,35 @@ def held_out_episodes(env: Env, params: WorldParams, config: PlannerTrainConfig)
         jax.random.split(key, config.validation_episodes))
 
 
+def random_spec_ids(key: Array, spec: Spec, shape: tuple[int, ...]) -> Array | None:
+    """Each agent's named spec [*shape] (indices into spec.names), uniform and independent:
+    random team mixes, so a team planner learns every composition. None for one spec."""
+    if not spec.is_team:
+        return None
+    return jax.random.randint(key, shape, 0, len(spec.names))
+
+
 def make_train(env: Env, spec: Spec, planner: PlannerConfig, config: PlannerTrainConfig,
                controller: Callable, controller_weights) -> PlannerTrainer:
+    """For a spec file with named specs, every episode mixes the team at random
+    (random_spec_ids), the planner is told each agent's spec and each agent is scored on its
+    own (planner.spec_names must be spec.names)."""
+    if planner.spec_names != spec.names:
+        raise MastlError(f"the planner is for the named specs {list(planner.spec_names)}, but "
+                         f"{spec.filename} has {list(spec.names)}")
     params = training_params(env, config)
     length = spec.plan.length
-    compiled = compile_spec(spec)
-    context = LossContext(compiled, env, params, controller, controller_weights,
-                          spec.plan.interval, workspace_bounds(spec, config.area_size))
+    members = tuple(compile_spec(spec.member(name)) for name in spec.names)
+    base_context = LossContext(compile_spec(spec) if not spec.is_team else None, env, params,
+                               controller, controller_weights, spec.plan.interval,
+                               workspace_bounds(spec, config.area_size))
+
+    def scorer(spec_ids: Array | None):
+        """What scores a batch's agents: the spec, or each agent's own member."""
+        return base_context.spec if spec_ids is None else CompiledTeam(members, spec_ids)
+
+    def context_for(spec_ids: Array | None) -> LossContext:
+        return base_context._replace(spec=scorer(spec_ids))
     schedule = optax.cosine_decay_schedule(config.learning_rate, config.steps,
                                            config.final_learning_rate / config.learning_rate)
     optimizer = optax.chain(optax.clip_by_global_norm(config.grad_clip),
@@ -147,16 +170,19 @@ def make_train(env: Env, spec: Spec, planner: PlannerConfig, config: PlannerTrai
     optimizer = optax.apply_if_finite(optimizer, max_consecutive_errors=1_000_000)
     agent_counts = (config.n_agents, *config.also_n_agents)
     batch_sizes = [max(1, round(config.batch_size * config.n_agents / n)) for n in agent_counts]
-    plan = jax.vmap(lambda weights, state: plan_waypoints(weights, state, env, params, planner,
-                                                          length), in_axes=(None, 0))
+    plan = jax.vmap(lambda weights, state, spec_ids: plan_waypoints(
+        weights, state, env, params, planner, length, spec_ids), in_axes=(None, 0, 0))
     crowd = config.lambda_crowd > 0
 
     def crowd_rollout(key: Array, weights: dict) -> tuple[EnvState, Array]:
         """Fresh crowd episodes, planned by `weights` and followed in closed loop: (starts,
         realized_times of their waypoints)."""
+        reset_key, team_key = jax.random.split(key)
         starts = jax.vmap(lambda k: env.reset(k, params, config.crowd_agents))(
-            jax.random.split(key, config.crowd_episodes))
-        waypoints = jax.lax.stop_gradient(plan(weights, starts))
+            jax.random.split(reset_key if spec.is_team else key, config.crowd_episodes))
+        spec_ids = random_spec_ids(team_key, spec, (config.crowd_episodes,
+                                                    config.crowd_agents))
+        waypoints = jax.lax.stop_gradient(plan(weights, starts, spec_ids))
         # steps 0..T_h as simulate runs them, T_h = crowd_horizon k T
         horizon = math.ceil(config.crowd_horizon * spec.plan.interval * length)
         following = jax.vmap(start_following)(attach_obstacle_grid(starts, params), waypoints)
@@ -165,7 +191,9 @@ def make_train(env: Env, spec: Spec, planner: PlannerConfig, config: PlannerTrai
                                 interval=spec.plan.interval, horizon=horizon,
                                 goal_radius=config.goal_radius, finished_agents="yield",
                                 steps=horizon + 1, record=False)
-        return starts, realized_times(final.reach_step, spec.plan.interval)
+        # a team's crowd episodes keep their mix; one spec's keep the state of before teams
+        crowd = starts if spec_ids is None else (starts, spec_ids)
+        return crowd, realized_times(final.reach_step, spec.plan.interval)
 
     def crowd_key(key: Array) -> Array:
         # its own stream, so that runs without the term draw exactly what they drew before
@@ -183,6 +211,9 @@ def make_train(env: Env, spec: Spec, planner: PlannerConfig, config: PlannerTrai
                                  jnp.zeros((), jnp.int32), *crowd_state)
 
     held_out = held_out_episodes(env, params, config) if config.validate_every else None
+    held_out_ids = None if held_out is None else random_spec_ids(
+        jax.random.fold_in(jax.random.PRNGKey(config.seed), 0x7EA4), spec,
+        held_out.agents.shape[:2])
 
     def validated(state: PlannerTrainState, weights: dict, iteration: Array):
         """(best_weights, best_satisfied, best_iteration) after `iteration`'s weights."""
@@ -190,7 +221,8 @@ def make_train(env: Env, spec: Spec, planner: PlannerConfig, config: PlannerTrai
             return state.best_weights, state.best_satisfied, state.best_iteration
         satisfied = jax.lax.cond(
             iteration % config.validate_every == 0,
-            lambda: jnp.mean(compiled.robustness(plan(weights, held_out)) > 0),
+            lambda: jnp.mean(scorer(held_out_ids).robustness(
+                plan(weights, held_out, held_out_ids)) > 0),
             lambda: jnp.asarray(-1.0))
         better = satisfied > state.best_satisfied  # ties keep the earlier weights
         return (jax.tree.map(lambda new, old: jnp.where(better, new, old), weights,
@@ -198,22 +230,24 @@ def make_train(env: Env, spec: Spec, planner: PlannerConfig, config: PlannerTrai
                 jnp.maximum(satisfied, state.best_satisfied),
                 jnp.where(better, iteration, state.best_iteration))
 
-    def loss_fn(weights, starts, progress):
-        waypoints = plan(weights, starts)
-        loss = planner_loss(waypoints, starts, context, config, progress)
+    def loss_fn(weights, batch, progress):
+        starts, spec_ids = batch
+        waypoints = plan(weights, starts, spec_ids)
+        loss = planner_loss(waypoints, starts, context_for(spec_ids), config, progress)
         return loss.total, (loss, waypoints)
 
     def crowd_loss(weights, crowd_state, progress):
-        starts, times = crowd_state
+        crowd_episodes, times = crowd_state
+        starts, spec_ids = crowd_episodes if spec.is_team else (crowd_episodes, None)
         value = jnp.mean(jax.vmap(lambda plan_, times_: crowding(
             plan_, times_, config.crowd_distance, config.crowd_window * spec.plan.interval))(
-                plan(weights, starts), times))
+                plan(weights, starts, spec_ids), times))
         return config.lambda_crowd * ramp_scale(config.crowd_ramp, progress) * value, value
 
     def combined_loss(weights, batches, crowd_state, progress):
         """Mean of the losses over the agent counts, plus the crowding of the crowd episodes;
         aux: the main (first) count's loss and plans, and the crowding."""
-        losses = [loss_fn(weights, starts, progress) for starts in batches]
+        losses = [loss_fn(weights, batch, progress) for batch in batches]
         total = sum(total for total, _ in losses) / len(losses)
         crowding_value = jnp.zeros((), total.dtype)
         if crowd:
@@ -223,7 +257,8 @@ def make_train(env: Env, spec: Spec, planner: PlannerConfig, config: PlannerTrai
 
     def iterate(state: PlannerTrainState) -> tuple[PlannerTrainState, dict]:
         key, *episode_keys = jax.random.split(state.key, 1 + len(agent_counts))
-        batches = [jax.vmap(lambda k, n=n: env.reset(k, params, n))(jax.random.split(ek, b))
+        batches = [(jax.vmap(lambda k, n=n: env.reset(k, params, n))(jax.random.split(ek, b)),
+                    random_spec_ids(jax.random.fold_in(ek, 0x7EA4), spec, (b, n)))
                    for n, b, ek in zip(agent_counts, batch_sizes, episode_keys)]
         crowd_state = (state.crowd_starts, state.crowd_times)
         if crowd:
@@ -238,7 +273,7 @@ def make_train(env: Env, spec: Spec, planner: PlannerConfig, config: PlannerTrai
             combined_loss, has_aux=True)(state.weights, batches, crowd_state,
                                          state.iteration / config.steps)
         updates, opt_state = optimizer.update(grads, state.opt_state, state.weights)
-        exact = compiled.robustness(waypoints)
+        exact = scorer(batches[0][1]).robustness(waypoints)
         zero = jnp.zeros((), total.dtype)
         metrics = {"loss": total, "robustness_smooth": -loss.terms.get("stl", zero),
                    "robustness_exact": jnp.mean(exact), "satisfied": jnp.mean(exact >= 0),

@@ -27,8 +27,7 @@ from typing import Callable, Literal
 
 import jax
 import jax.numpy as jnp
-import numpy as np
-from jax import lax
+from jax import Array, lax
 
 from mastl_cli.dsl import spec as s
 from mastl_cli.errors import TraceError
@@ -335,28 +334,26 @@ def compile_spec(spec: s.Spec | s.Formula) -> CompiledSpec:
 @dataclass(frozen=True)
 class CompiledTeam:
     """Each agent's robustness on its own spec, for a team with different tasks: agent i of
-    [..., N, time, 2] is scored on members[assignment[i]] (N = len(assignment), fixed)."""
+    [..., N, time, 2] is scored on members[assignment[..., i]]. The assignment [..., N]
+    (member indices) may be a traced array, so that a batch of episodes can mix the team
+    differently; every member is evaluated on every agent and each agent's own is kept."""
 
     members: tuple[CompiledSpec, ...]
-    assignment: tuple[int, ...]
+    assignment: Array | tuple[int, ...]
 
     def robustness(self, trajectory, temperature=None,
                    operator: SmoothOperator = "logsumexp"):
         """Robustness at t = 0: [..., N]."""
         position = jnp.asarray(trajectory)
-        if position.ndim < 3 or position.shape[-3] != len(self.assignment):
-            raise TraceError(f"a team's trajectories must have shape [..., {len(self.assignment)}"
-                             f", time, 2] (one per agent); got {tuple(position.shape)}")
-        values = None
-        for index, member in enumerate(self.members):
-            agents = np.flatnonzero(np.asarray(self.assignment) == index)
-            if agents.size == 0:
-                continue
-            part = member.robustness(position[..., agents, :, :], temperature, operator)
-            if values is None:
-                values = jnp.zeros(position.shape[:-2], part.dtype)
-            values = values.at[..., agents].set(part)
-        return values
+        assignment = jnp.asarray(self.assignment, jnp.int32)
+        if position.ndim < 3 or position.shape[-3] != assignment.shape[-1]:
+            raise TraceError(f"a team's trajectories must have shape [..., "
+                             f"{assignment.shape[-1]}, time, 2] (one per agent); got "
+                             f"{tuple(position.shape)}")
+        values = jnp.stack([member.robustness(position, temperature, operator)
+                            for member in self.members], axis=-1)  # [..., N, members]
+        assignment = jnp.broadcast_to(assignment, values.shape[:-1])
+        return jnp.take_along_axis(values, assignment[..., None], axis=-1)[..., 0]
 
 
 def compile_agents(spec: s.Spec, agent_specs: tuple[str, ...] | None = None
