@@ -223,3 +223,30 @@ def test_mastl_train_on_a_team_file_plans_any_composition(tiny_models, tmp_path)
         own = [float(compile_spec(parse_spec(THREE).member(name)).robustness(plan.waypoints[i]))
                for i, name in enumerate(plan.agent_specs)]
         np.testing.assert_allclose(plan.plan_robustness, own, atol=1e-5)
+
+
+@TINY_MODELS
+def test_separate_planners_each_plan_their_own_spec_for_their_own_agents(tiny_models,
+                                                                         tmp_path):
+    spec_path, root = tmp_path / "three.stl", tmp_path / "planners"
+    spec_path.write_text(THREE)
+    (root / "three" / "si").mkdir(parents=True)
+    trained = invoke("train", spec_path, "--spec-name", "second", "--env", "si", "--planner",
+                     "ode", "--steps", 1, "--n", 2, "--set", "training.also_n_agents=[]",
+                     "--controller-checkpoint", tiny_models.controller,
+                     "--out", root / "three" / "si" / "ode-second")
+    assert trained.exit_code == 0, trained.output
+    metadata = json.loads((root / "three" / "si" / "ode-second" / "metadata.json").read_text())
+    assert metadata["spec"]["member"] == "second" and metadata["network"]["spec_names"] == []
+    planned = invoke("plan", spec_path, "--env", "si", "--n", 2, "--planner", "ode", "--team",
+                     "second=2", "--separate-planners", "--planner-root", root, "--refine", 0)
+    assert planned.exit_code == 0, planned.output
+    plan = plan_from_dict(json.loads(planned.stdout))
+    assert plan.agent_specs == ("second", "second")
+    # a spec without its own planner is one sentence naming the command that trains it
+    alone = invoke("plan", spec_path, "--env", "si", "--n", 2, "--planner", "ode", "--team",
+                   "first=2", "--separate-planners", "--planner-root", root)
+    assert alone.exit_code == 2 and "--spec-name first" in alone.stderr
+    wrong = invoke("plan", spec_path, "--env", "si", "--n", 2, "--planner", "ode",
+                   "--checkpoint", root / "three" / "si" / "ode-second")
+    assert wrong.exit_code == 2 and "its spec second" in wrong.stderr

@@ -7,11 +7,18 @@ from typing import List, Optional
 
 import typer
 
-from mastl_cli.cli.options import max_rows_option, refine_option, refine_steps, team_option
+from mastl_cli.cli.options import (
+    max_rows_option,
+    refine_option,
+    refine_steps,
+    separate_planners_option,
+    team_option,
+)
 from mastl_cli.errors import MastlError
 
 SPECS_DIR = Path(__file__).resolve().parents[2] / "specs"
 PAPER_SPECS = ("seq", "cover", "loop", "branch", "signal")
+SEPARATE = "-separate"  # the planner column's suffix for --separate-planners rows
 PAPER_PLANNERS = ("gnn-ode", "ode", "milp", "milp-shared")
 METRICS = (("success_rate", "success (%)"), ("finish_rate", "finish (%)"),
            ("safety_rate", "safety (%)"), ("ttr", "ttr (steps)"),
@@ -64,6 +71,7 @@ def eval_command(
     refine: Optional[int] = refine_option(),
     max_rows: int = max_rows_option(),
     team: Optional[str] = team_option(),
+    separate: bool = separate_planners_option(),
 ):
     """Run every combination of spec, N and planner over the same seeds with the GCBF+
     controller filtered by its learned CBF (gcbf+qp, or --controller), write
@@ -109,6 +117,7 @@ def eval_command(
     from mastl_cli.planning.episodes import planning_params
     from mastl_cli.planning.evaluate import (
         ALL_PLANNERS,
+        LEARNED_PLANNERS,
         evaluate_cell,
         milp_solves,
         spec_name,
@@ -131,6 +140,15 @@ def eval_command(
     n_values = list(dict.fromkeys(n_values or [8, 16, 32]))
     if min(n_values) < 1:
         raise MastlError("--n must be at least 1")
+    if separate and (not all(spec.is_team for spec in specs)
+                     or any(planner not in LEARNED_PLANNERS for planner in planners)):
+        raise MastlError("--separate-planners is for spec files with named specs and the "
+                         "learned planners (gnn-ode, ode)")
+
+    def label(planner: str) -> str:
+        """The planner column: separately planned specs are their own planner."""
+        return planner + SEPARATE if separate else planner
+
     # each agent's named spec per (spec, N), for files with named specs (None otherwise)
     compositions = {(names[i], n): agent_specs(spec, n, team)
                     for i, spec in enumerate(specs) for n in n_values}
@@ -149,7 +167,8 @@ def eval_command(
                             refine_steps(refine, planner), composition)
 
     for row in rows:
-        expected = settings(row.planner, team_texts.get((row.spec, row.n), row.team))
+        expected = settings(row.planner.removesuffix(SEPARATE),
+                            team_texts.get((row.spec, row.n), row.team))
         if row.settings != expected:
             raise MastlError(f"{episodes_path} holds episodes run with {row.settings}, not "
                              f"{expected}; resume with those options or choose another --out")
@@ -157,7 +176,7 @@ def eval_command(
     jobs = select_shard([(i, n, planner, seed) for i in range(len(specs)) for n in n_values
                          for planner in planners for seed in range(seeds)], part, parts)
     jobs = [job for job in jobs
-            if (names[job[0]], env.name, job[1], job[2], job[3]) not in done]
+            if (names[job[0]], env.name, job[1], label(job[2]), job[3]) not in done]
     cells: dict[tuple, list[int]] = {}
     for i, n, planner, seed in jobs:
         cells.setdefault((i, n, planner), []).append(seed)
@@ -183,8 +202,10 @@ def eval_command(
             scores = evaluate_cell(specs[i], env, params, planner, n, cell_seeds, controller,
                                    weights, checkpoint=checkpoint, milp_config=milp_config,
                                    follow=follow, refine=refined,
-                                   agent_specs=compositions[(names[i], n)])
-            rows += [EpisodeRow(names[i], env.name, n, s.seed, planner, s.planning_time_s,
+                                   agent_specs=compositions[(names[i], n)],
+                                   separate=separate, planner_root=planner_root)
+            rows += [EpisodeRow(names[i], env.name, n, s.seed, label(planner),
+                                s.planning_time_s,
                                 s.finish_rate, s.safety_rate, s.success_rate, s.ttr,
                                 obstacles, controller_kind, finished_agents,
                                 s.plan_satisfied_rate, s.plan_length_m, s.outside_rate,

@@ -26,6 +26,17 @@ def team_option():
              "evenly in the file's order, the remainder to the first names.")
 
 
+def separate_planners_option():
+    """--separate-planners of `mastl plan` and `mastl eval`
+    (mastl_cli.planning.checkpoints.load_separate_planners)."""
+    return typer.Option(
+        False, "--separate-planners",
+        help="For a spec file with named specs and a learned planner: plan each spec's agents "
+             "with a planner trained on that spec alone (mastl train FILE --spec-name NAME, "
+             "in SPEC/ENV/PLANNER-NAME of the planner root), blind to the other agents, "
+             "instead of the team's one planner.")
+
+
 def refine_steps(refine: int | None, planner: str) -> int:
     """The refinement steps for this planner: 0 for all but the learned ones, the default
     where not given."""

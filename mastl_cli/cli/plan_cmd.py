@@ -7,7 +7,13 @@ from typing import Optional
 
 import typer
 
-from mastl_cli.cli.options import max_rows_option, refine_option, refine_steps, team_option
+from mastl_cli.cli.options import (
+    max_rows_option,
+    refine_option,
+    refine_steps,
+    separate_planners_option,
+    team_option,
+)
 from mastl_cli.errors import MastlError
 
 LEARNED = ("gnn-ode", "ode")
@@ -52,6 +58,11 @@ def plan_command(
     max_rows: int = max_rows_option(),
     refine: Optional[int] = refine_option(),
     team: Optional[str] = team_option(),
+    separate: bool = separate_planners_option(),
+    planner_root: Optional[Path] = typer.Option(
+        None, "--planner-root", metavar="DIR",
+        help="With --separate-planners: the planners from DIR/SPEC/ENV/PLANNER-NAME (default: "
+             "the shipped checkpoints/planner)."),
 ):
     """Plan waypoints for N agents from the episode's random starts and print the plan JSON
     (or write it with -o).
@@ -92,6 +103,11 @@ def plan_command(
     if (checkpoint is not None or refine) and planner not in LEARNED:
         raise MastlError(f"--checkpoint and --refine are for the learned planners, not "
                          f"{planner}")
+    if separate and (planner not in LEARNED or checkpoint is not None):
+        raise MastlError("--separate-planners takes the learned planners (gnn-ode, ode) from "
+                         "--planner-root or the shipped ones, not --checkpoint")
+    if planner_root is not None and not separate:
+        raise MastlError("--planner-root is for --separate-planners; pass --checkpoint DIR")
     refine = refine_steps(refine, planner)
     if output is not None:
         check_writable(output)
@@ -108,6 +124,9 @@ def plan_command(
 
     spec = load_spec(spec_path)
     agent_specs = team_composition(spec, n_agents, team)
+    if separate and agent_specs is None:
+        raise MastlError(f"--separate-planners is for a file with named specs; {spec_path} "
+                         "has one spec for every agent")
     env = get_env(env_name)
     params = planning_params(env, obstacles, area)
     episode = planning_episode(env, params, n_agents, seed)
@@ -135,7 +154,8 @@ def plan_command(
             timed.result)
     else:
         waypoints, seconds, status = _learned_plan(spec, env, params, episode, planner,
-                                                   checkpoint, repeats, refine, agent_specs)
+                                                   checkpoint, repeats, refine, agent_specs,
+                                                   separate, planner_root)
         status = ("ok",) * n_agents
     measures = plan_measures(spec, waypoints, area, agent_specs)
     plan = Plan(spec_path=str(spec_path), spec_text=spec.source, env=env.name, seed=seed,
@@ -160,11 +180,15 @@ def plan_command(
 
 
 def _learned_plan(spec, env, params, episode, planner, checkpoint, repeats, refine,
-                  agent_specs):
-    from mastl_cli.planning.checkpoints import load_learned_planner
+                  agent_specs, separate, planner_root):
+    from mastl_cli.planning.checkpoints import load_learned_planner, load_separate_planners
     from mastl_cli.planning.timing import time_warm
 
-    plan, weights = load_learned_planner(spec, env, params, planner, checkpoint, refine,
-                                         agent_specs)
+    if separate:
+        plan, weights = load_separate_planners(spec, env, params, planner, agent_specs,
+                                               planner_root, refine)
+    else:
+        plan, weights = load_learned_planner(spec, env, params, planner, checkpoint, refine,
+                                             agent_specs)
     timed = time_warm(plan, weights, episode, repeats=repeats)
     return timed.result, timed.mean_s, None

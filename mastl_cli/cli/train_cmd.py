@@ -55,6 +55,12 @@ def train_command(
                                           help="Continue bit-for-bit from this checkpoint."),
     seed: Optional[int] = typer.Option(None, "--seed",
                                        help="Seed of weights and episodes (training.seed)."),
+    spec_name: Optional[str] = typer.Option(
+        None, "--spec-name", metavar="NAME",
+        help="For a file with named specs: train a planner of that one spec alone, for every "
+             "agent (default out: PLANNER-NAME beside the team's; mastl plan and mastl eval "
+             "use such planners with --separate-planners). Without it, a team file trains "
+             "one planner for the whole team, told each agent's spec."),
     checkpoint_every: int = typer.Option(100, "--checkpoint-every", metavar="K",
                                          help="Save every K steps."),
 ):
@@ -78,6 +84,8 @@ def train_command(
     )
 
     spec = load_spec(spec_path)
+    if spec_name is not None:
+        spec = spec.member(spec_name)
     env = get_env(env_name)
     if checkpoint_every < 1 or (n_agents is not None and n_agents < 1):
         raise MastlError("--n and --checkpoint-every must be >= 1")

@@ -175,6 +175,7 @@ class Spec:
     sha256: str
     warnings: tuple[str, ...] = ()
     names: tuple[str, ...] = ()  # the named specs' names; () for the unnamed spec
+    member_name: str | None = None  # set by member(): the named spec this one is of its file
 
     @property
     def is_team(self) -> bool:
@@ -198,7 +199,7 @@ class Spec:
             raise SpecTeamError(f"{self.filename} has no spec named '{name}' (its named "
                                 f"specs: {known})")
         return dataclasses.replace(self, formulas=(self.formulas[self.names.index(name)],),
-                                   names=())
+                                   names=(), member_name=name)
 
     @property
     def horizon(self) -> int | None:

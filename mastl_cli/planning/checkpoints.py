@@ -11,6 +11,7 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from mastl_cli.dsl.spec import Spec
 from mastl_cli.envs import Env, WorldParams
@@ -32,8 +33,16 @@ def spec_name(spec: Spec) -> str:
     return Path(spec.filename).stem
 
 
+def planner_dir(root: Path, spec: Spec, env_name: str, planner: str) -> Path:
+    """ROOT/SPEC/ENV/PLANNER, the layout of shipped planners (and of --planner-root); a
+    planner of one named spec of a team file (mastl train FILE --spec-name NAME) is
+    PLANNER-NAME beside the team's."""
+    kind = planner if spec.member_name is None else f"{planner}-{spec.member_name}"
+    return root / spec_name(spec) / env_name / kind
+
+
 def shipped_planner_dir(spec: Spec, env_name: str, planner: str) -> Path:
-    return SHIPPED / spec_name(spec) / env_name / planner
+    return planner_dir(SHIPPED, spec, env_name, planner)
 
 
 def network_metadata(config: PlannerConfig) -> dict:
@@ -47,7 +56,8 @@ def config_from_metadata(network: dict) -> PlannerConfig:
 
 
 def spec_metadata(spec: Spec) -> dict:
-    return {"name": spec_name(spec), "path": spec.filename, "sha256": spec.sha256}
+    member = {} if spec.member_name is None else {"member": spec.member_name}
+    return {"name": spec_name(spec), "path": spec.filename, "sha256": spec.sha256, **member}
 
 
 def load_planner(directory: str | Path, spec: Spec, env: Env,
@@ -65,6 +75,13 @@ def load_planner(directory: str | Path, spec: Spec, env: Env,
             f"(sha256 {str(trained_for.get('sha256'))[:12]}...), not for {spec.filename} "
             f"(sha256 {spec.sha256[:12]}...); train one with mastl train {spec.filename} "
             f"--env {env.name}")
+    if trained_for.get("member") != spec.member_name:
+        trained = ("the whole file" if trained_for.get("member") is None
+                   else f"its spec {trained_for['member']}")
+        wanted = ("the whole file" if spec.member_name is None
+                  else f"its spec {spec.member_name}")
+        raise CheckpointError(f"checkpoint {directory} plans {trained} of {spec.filename}, "
+                              f"not {wanted}; pass another checkpoint")
     config = config_from_metadata(recorded["network"])
     template = init_planner(jax.random.PRNGKey(0), env, config)
     weights, metadata = load_checkpoint(directory, kind=KIND, expect={"env": env.name},
@@ -82,7 +99,9 @@ def resolve_planner_checkpoint(spec: Spec, env: Env, planner: str,
         raise CheckpointError(
             f"no {planner} planner is shipped for spec '{spec_name(spec)}' on env "
             f"'{env.name}' (looked in {shipped}); train one with mastl train {spec.filename} "
-            f"--env {env.name} --planner {planner}, or pass --checkpoint DIR")
+            f"--env {env.name} --planner {planner}"
+            + ("" if spec.member_name is None else f" --spec-name {spec.member_name}")
+            + ", or pass --checkpoint DIR")
     return shipped
 
 
@@ -114,6 +133,37 @@ def load_learned_planner(spec: Spec, env: Env, params: WorldParams, planner: str
         return refine_waypoints(waypoints, state, context, loss_config, refine).waypoints
 
     return jax.jit(plan), weights
+
+
+def load_separate_planners(spec: Spec, env: Env, params: WorldParams, planner: str,
+                           agent_specs: tuple[str, ...], root: Path | None = None,
+                           refine: int = 0):
+    """(plan, weights) for a team planned by one planner per named spec, each trained on its
+    spec alone (mastl train FILE --spec-name NAME) and found by planner_dir under `root`
+    (default: the shipped planners): each plans its own agents only, blind to the others,
+    as two separately planned crews would be. plan(weights, state) is jitted."""
+    names = np.asarray(agent_specs)
+    parts = []
+    for name in dict.fromkeys(agent_specs):
+        member = spec.member(name)
+        directory = None if root is None else planner_dir(root, member, env.name, planner)
+        if directory is not None and not (directory / "metadata.json").is_file():
+            raise CheckpointError(
+                f"no {planner} planner of spec {name} in {directory}; train one with mastl "
+                f"train {spec.filename} --spec-name {name} --env {env.name} --planner "
+                f"{planner} --out {directory}")
+        plan_member, weights = load_learned_planner(member, env, params, planner, directory,
+                                                    refine)
+        parts.append((np.flatnonzero(names == name), plan_member, weights))
+
+    def plan(weights, state):
+        waypoints = jnp.zeros((len(names), spec.plan.length + 1, 2), state.agents.dtype)
+        for (agents, plan_member, _), member_weights in zip(parts, weights):
+            own = state._replace(agents=state.agents[agents], goals=state.goals[agents])
+            waypoints = waypoints.at[agents].set(plan_member(member_weights, own))
+        return waypoints
+
+    return jax.jit(plan), [weights for _, _, weights in parts]
 
 
 def _training_config(directory: Path, metadata: dict) -> PlannerTrainConfig:

@@ -23,7 +23,11 @@ from mastl_cli.dsl.team import WHOLE_TEAM, subteams
 from mastl_cli.envs import Env, EnvState, WorldParams
 from mastl_cli.errors import MastlError
 from mastl_cli.planning.ce import CeConfig, ce_status, plan_ce
-from mastl_cli.planning.checkpoints import load_learned_planner, spec_name
+from mastl_cli.planning.checkpoints import (
+    load_learned_planner,
+    load_separate_planners,
+    spec_name,
+)
 from mastl_cli.planning.episodes import planning_episodes
 from mastl_cli.planning.measures import plan_measures
 from mastl_cli.planning.planner import PLANNERS as LEARNED_PLANNERS
@@ -60,7 +64,8 @@ class EpisodeScore(NamedTuple):
 def plan_cell(spec: Spec, env: Env, params: WorldParams, planner: str, episodes: EnvState,
               *, checkpoint: Path | None = None, milp_config=None,
               timing_repeats: int = 10, refine: int = 0,
-              agent_specs: tuple[str, ...] | None = None) -> CellPlans:
+              agent_specs: tuple[str, ...] | None = None, separate: bool = False,
+              planner_root: Path | None = None) -> CellPlans:
     """Plans for a batch of episodes [S, N, ...]. Learned planners: one vmapped call for the
     waypoints, then each episode's warm planning time (mean of `timing_repeats` runs of that
     episode alone). MILP: each episode's time is the sum of its cold per-agent solves; the
@@ -68,8 +73,9 @@ def plan_cell(spec: Spec, env: Env, params: WorldParams, planner: str, episodes:
     charged that solve. `refine`: test-time refinement steps of learned plans (timed with
     them). CE: each episode planned alone, its time that one warm run (the first episode is
     run once more to compile). For a file with named specs, `agent_specs` [N] names each
-    agent's: a learned planner is told it, the MILPs plan each agent for its own, CE the
-    team jointly."""
+    agent's: a learned planner is told it (or with `separate`, each spec's agents are
+    planned by that spec's own planner, load_separate_planners, under `planner_root`), the
+    MILPs plan each agent for its own, CE the team jointly."""
     n_episodes = episodes.agents.shape[0]
     if planner == "ce":
         timed = time_each(ce_planner(spec, agent_specs=agent_specs),
@@ -78,8 +84,12 @@ def plan_cell(spec: Spec, env: Env, params: WorldParams, planner: str, episodes:
                          tuple(t.mean_s for t in timed),
                          tuple(ce_status(t.result) for t in timed))
     if planner in LEARNED_PLANNERS:
-        plan_one, weights = load_learned_planner(spec, env, params, planner, checkpoint,
-                                                 refine, agent_specs)
+        if separate:
+            plan_one, weights = load_separate_planners(spec, env, params, planner,
+                                                       agent_specs, planner_root, refine)
+        else:
+            plan_one, weights = load_learned_planner(spec, env, params, planner, checkpoint,
+                                                     refine, agent_specs)
         # one episode per call, as timed: vmapped over a batch, XLA's float results depend on
         # the batch's size, and a shard's plans would differ from the whole run's in the last
         # bits (--shard promises the same files)
@@ -163,13 +173,15 @@ def evaluate_cell(spec: Spec, env: Env, params: WorldParams, planner: str, n_age
                   checkpoint: Path | None = None, milp_config=None,
                   follow: FollowConfig = FollowConfig(), timing_repeats: int = 10,
                   on_progress: Callable[[int, int], None] | None = None, refine: int = 0,
-                  agent_specs: tuple[str, ...] | None = None) -> list[EpisodeScore]:
+                  agent_specs: tuple[str, ...] | None = None, separate: bool = False,
+                  planner_root: Path | None = None) -> list[EpisodeScore]:
     """Every episode's figures, seed by seed: over all agents, and for a file with named
     specs (`agent_specs` [N], each agent's) also over each spec's sub-team."""
     episodes = planning_episodes(env, params, n_agents, seeds)
     plans = plan_cell(spec, env, params, planner, episodes, checkpoint=checkpoint,
                       milp_config=milp_config, timing_repeats=timing_repeats,
-                      refine=refine, agent_specs=agent_specs)
+                      refine=refine, agent_specs=agent_specs, separate=separate,
+                      planner_root=planner_root)
     measures = plan_measures(spec, plans.waypoints, params.area_size, agent_specs)
     outcome = run_episodes(env, params, spec, episodes, plans.waypoints, controller,
                            controller_weights, follow, on_progress, agent_specs)
