@@ -185,10 +185,11 @@ def evaluate_cell(spec: Spec, env: Env, params: WorldParams, planner: str, n_age
     measures = plan_measures(spec, plans.waypoints, params.area_size, agent_specs)
     outcome = run_episodes(env, params, spec, episodes, plans.waypoints, controller,
                            controller_weights, follow, on_progress, agent_specs)
+    groups = {name: np.asarray(agents) for name, agents in subteams(agent_specs,
+                                                                      n_agents).items()}
     scores = []
     for i, seed in enumerate(seeds):
-        for subteam, agents in subteams(agent_specs, n_agents).items():
-            agents = np.asarray(agents)
+        for subteam, agents in groups.items():
             summary = summarize(jax.tree.map(lambda a: a[i][agents], outcome))
             scores.append(EpisodeScore(seed, plans.planning_time_s[i], summary.finish_rate,
                                        summary.safety_rate, summary.success_rate, summary.ttr,
