@@ -16,21 +16,23 @@ mkdir -p logs
 # DIR/SPEC/ENV/PLANNER instead, to compare before shipping.
 PLANNER_ROOT=${PLANNER_ROOT:-checkpoints/planner}
 
-train() {  # spec env planner
-    dir=$PLANNER_ROOT/$1/$2/$3
-    log=logs/planner_$1_$2_$3.log
+train() {  # spec env planner [member]: a member is one named spec of a team file alone
+    kind=$3${4:+-$4}
+    dir=$PLANNER_ROOT/$1/$2/$kind
+    log=logs/planner_$1_$2_$kind.log
     if [ -f "$dir/metadata.json" ]; then
         "$MASTL" train "specs/$1.stl" --env "$2" --resume "$dir" >"$log" 2>&1
     else
         mkdir -p "$(dirname "$dir")"
-        "$MASTL" train "specs/$1.stl" --env "$2" --planner "$3" --out "$dir" >"$log" 2>&1
+        "$MASTL" train "specs/$1.stl" --env "$2" --planner "$3" ${4:+--spec-name "$4"} \
+            --out "$dir" >"$log" 2>&1
     fi
     tail -n 1 "$log"
 }
 
 queue() {
-    while read -r spec env planner; do
-        train "$spec" "$env" "$planner"
+    while read -r spec env planner member; do
+        train "$spec" "$env" "$planner" $member
     done
 }
 
@@ -50,7 +52,17 @@ planner_jobs() {  # planner -> the wanted "spec env planner" lines
     done
 }
 
+# specs/crews.stl (issue L), DubinsCar: the team's planners (gnn-ode, ode) and, for the
+# --separate-planners baseline, a gnn-ode of each crew's spec alone
+crews_jobs() {  # planner [member...]
+    planner=$1; shift
+    case " $ENVS " in *" dubins "*) ;; *) return ;; esac
+    wanted crews || return 0
+    echo "crews dubins $planner"
+    for member in "$@"; do echo "crews dubins $planner $member"; done
+}
+
 # one queue per core: the gnn-ode planners on one, the ode planners on the other
-planner_jobs gnn-ode | queue &
-planner_jobs ode | queue &
+{ planner_jobs gnn-ode; crews_jobs gnn-ode shuttle survey; } | queue &
+{ planner_jobs ode; crews_jobs ode; } | queue &
 wait
