@@ -225,19 +225,27 @@ def test_mastl_train_on_a_team_file_plans_any_composition(tiny_models, tmp_path)
         np.testing.assert_allclose(plan.plan_robustness, own, atol=1e-5)
 
 
-@TINY_MODELS
-def test_separate_planners_each_plan_their_own_spec_for_their_own_agents(tiny_models,
-                                                                         tmp_path):
+def _untrained_planner(directory: Path, spec, kind: str = "ode") -> None:
+    """A planner checkpoint of fresh weights for `spec` (a member, or a team file), written
+    as mastl train writes one: the planning tests need its files, not its training."""
+    from mastl_cli.envs import get_env
+    from mastl_cli.io.checkpoint import save_checkpoint
+    from mastl_cli.planning.checkpoints import KIND, network_metadata, spec_metadata
+    from mastl_cli.planning.planner import PlannerConfig, init_planner
+
+    config = PlannerConfig(kind=kind, step_scale=2.5, spec_names=spec.names)
+    weights = init_planner(jax.random.PRNGKey(0), get_env("si"), config)
+    save_checkpoint(directory, weights, {"kind": KIND, "env": "si",
+                                         "spec": spec_metadata(spec),
+                                         "network": network_metadata(config)})
+
+
+def test_separate_planners_each_plan_their_own_spec_for_their_own_agents(tmp_path):
     spec_path, root = tmp_path / "three.stl", tmp_path / "planners"
     spec_path.write_text(THREE)
+    team = load_spec(spec_path)
     (root / "three" / "si").mkdir(parents=True)
-    trained = invoke("train", spec_path, "--spec-name", "second", "--env", "si", "--planner",
-                     "ode", "--steps", 1, "--n", 2, "--set", "training.also_n_agents=[]",
-                     "--controller-checkpoint", tiny_models.controller,
-                     "--out", root / "three" / "si" / "ode-second")
-    assert trained.exit_code == 0, trained.output
-    metadata = json.loads((root / "three" / "si" / "ode-second" / "metadata.json").read_text())
-    assert metadata["spec"]["member"] == "second" and metadata["network"]["spec_names"] == []
+    _untrained_planner(root / "three" / "si" / "ode-second", team.member("second"))
     planned = invoke("plan", spec_path, "--env", "si", "--n", 2, "--planner", "ode", "--team",
                      "second=2", "--separate-planners", "--planner-root", root, "--refine", 0)
     assert planned.exit_code == 0, planned.output
@@ -250,3 +258,5 @@ def test_separate_planners_each_plan_their_own_spec_for_their_own_agents(tiny_mo
     wrong = invoke("plan", spec_path, "--env", "si", "--n", 2, "--planner", "ode",
                    "--checkpoint", root / "three" / "si" / "ode-second")
     assert wrong.exit_code == 2 and "its spec second" in wrong.stderr
+    unknown = invoke("train", spec_path, "--spec-name", "fourth", "--env", "si")
+    assert unknown.exit_code == 2 and "no spec named 'fourth'" in unknown.stderr
