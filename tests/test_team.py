@@ -18,7 +18,7 @@ from mastl_cli.io.eval_csv import read_episodes
 from mastl_cli.io.mcap_log import read_run_mcap
 from mastl_cli.io.plan_json import PlanError, plan_from_dict, plan_spec, read_plan
 from mastl_cli.stl import compile_agents, compile_spec
-from tests.conftest import TINY_MODELS, invoke
+from tests.conftest import invoke
 
 ROOT = Path(__file__).resolve().parent.parent
 CREWS = ROOT / "specs" / "crews.stl"
@@ -204,23 +204,39 @@ def test_a_team_planner_is_told_each_agents_spec():
         plan_waypoints(weights, state, env, params, config, 4)
 
 
-@TINY_MODELS
-def test_mastl_train_on_a_team_file_plans_any_composition(tiny_models, tmp_path):
+def test_a_team_planner_trains_on_random_mixes_and_plans_any_composition(tmp_path):
+    from mastl_cli.control import get_controller
+    from mastl_cli.envs import get_env
+    from mastl_cli.planning.planner import PlannerConfig
+    from mastl_cli.planning.train_planner import PlannerTrainConfig, make_train
+
+    team = parse_spec(THREE, "three.stl")
+    env = get_env("si")
+    controller, controller_weights = get_controller("nominal", env)
+    planner = PlannerConfig(kind="ode", step_scale=2.5, spec_names=team.names)
+    config = PlannerTrainConfig(n_agents=3, batch_size=4, steps=5, learning_rate=1e-2,
+                                final_learning_rate=1e-2, validate_every=1,
+                                validation_episodes=2)
+    trainer = make_train(env, team, planner, config, controller, controller_weights)
+    state = trainer.init()
+    for _ in range(5):
+        state, metrics = trainer.iterate(state)
+    assert all(bool(jnp.isfinite(value)) for value in metrics.values())
+    assert 0.0 <= float(metrics["held_out_satisfied"]) <= 1.0
+    with pytest.raises(Exception, match="is for the named specs"):
+        make_train(env, team, PlannerConfig(kind="ode"), config, controller,
+                   controller_weights)
+    # its checkpoint plans any composition, each agent scored on its own spec
     spec_path, out = tmp_path / "three.stl", tmp_path / "ode"
     spec_path.write_text(THREE)
-    trained = invoke("train", spec_path, "--env", "si", "--planner", "ode", "--steps", 2,
-                     "--n", 3, "--set", "training.also_n_agents=[]", "--controller-checkpoint",
-                     tiny_models.controller, "--out", out)
-    assert trained.exit_code == 0, trained.output
-    metadata = json.loads((out / "metadata.json").read_text())
-    assert metadata["network"]["spec_names"] == ["first", "second", "third"]
-    for team in ("first=2,second=1", "third=3"):
+    _untrained_planner(out, load_spec(spec_path))
+    for composition in ("first=2,second=1", "third=3"):
         planned = invoke("plan", spec_path, "--env", "si", "--n", 3, "--planner", "ode",
-                         "--checkpoint", out, "--team", team, "--refine", 0)
+                         "--checkpoint", out, "--team", composition, "--refine", 0)
         assert planned.exit_code == 0, planned.output
         plan = plan_from_dict(json.loads(planned.stdout))
-        assert sum(plan.agent_specs.count(name) for name in ("first", "second", "third")) == 3
-        own = [float(compile_spec(parse_spec(THREE).member(name)).robustness(plan.waypoints[i]))
+        assert plan.agent_specs == agent_specs(team, 3, composition)
+        own = [float(compile_spec(team.member(name)).robustness(plan.waypoints[i]))
                for i, name in enumerate(plan.agent_specs)]
         np.testing.assert_allclose(plan.plan_robustness, own, atol=1e-5)
 
