@@ -193,6 +193,22 @@ def test_learned_kinds_detour_round_agents_by_default_and_others_when_asked(tmp_
         get_controller("cbf-qp", car, detour=False, detour_agents=True)
 
 
+def test_detour_text_names_only_what_differs_from_the_defaults():
+    from mastl_cli.control import detour_text
+    from mastl_cli.io.eval_csv import run_settings
+
+    car, di = get_env("dubins"), get_env("di")
+    assert detour_text(car, "gcbf+qp", None, None) == ""
+    assert detour_text(car, "gcbf+qp", True, True) == ""  # the car's defaults, spelled out
+    assert detour_text(car, "gcbf+qp", False, None) == "detour=off"  # no detour, no agents
+    assert detour_text(car, "cbf-qp", None, True) == "detour_agents=on"
+    assert detour_text(di, "gcbf+qp", True, None) == "detour=on"  # agents come with it
+    assert detour_text(di, "gcbf+qp", True, False) == "detour=on detour_agents=off"
+    # eval's resume check compares these words, so a detoured run is not resumed as a plain one
+    assert run_settings(8, "gcbf+qp", "yield", 50, "", "detour=on") != run_settings(
+        8, "gcbf+qp", "yield", 50)
+
+
 @pytest.mark.slow
 def test_detour_passes_goals_through_exactly_without_obstacles():
     env = get_env("dubins")

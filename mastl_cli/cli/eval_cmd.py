@@ -8,6 +8,8 @@ from typing import List, Optional
 import typer
 
 from mastl_cli.cli.options import (
+    detour_agents_option,
+    detour_option,
     max_rows_option,
     refine_option,
     refine_steps,
@@ -58,6 +60,8 @@ def eval_command(
     controller_checkpoint: Optional[Path] = typer.Option(
         None, "--controller-checkpoint", metavar="DIR",
         help="GCBF+ controller (default: the one shipped for ENV)."),
+    detour: Optional[bool] = detour_option(),
+    detour_agents: Optional[bool] = detour_agents_option(),
     finished_agents: str = typer.Option(
         "yield", "--finished-agents", metavar="MODE",
         help="What an agent does once it has finished its plan: yield (the default, as the "
@@ -99,7 +103,7 @@ def eval_command(
                          "and --time-limit > 0")
     from mastl_cli.cli.interrupts import stop_on_signals
     from mastl_cli.cli.progress import progress_bar
-    from mastl_cli.control import resolve_controller
+    from mastl_cli.control import detour_text, resolve_controller
     from mastl_cli.dsl import load_spec
     from mastl_cli.dsl.team import agent_specs, team_text
     from mastl_cli.envs import get_env
@@ -154,8 +158,9 @@ def eval_command(
                     for i, spec in enumerate(specs) for n in n_values}
     team_texts = {key: team_text(assigned) for key, assigned in compositions.items()}
     part, parts = parse_shard(shard) if shard else (1, 1)
-    controller, weights, controller_kind = resolve_controller(controller_name, env,
-                                                              controller_checkpoint)
+    controller, weights, controller_kind = resolve_controller(
+        controller_name, env, controller_checkpoint, detour, detour_agents)
+    detour_settings = detour_text(env, controller_kind, detour, detour_agents)
     episodes_path, summary_path = out / "episodes.csv", out / "summary.csv"
     if episodes_path.exists() and not resume:
         raise MastlError(f"{episodes_path} exists; pass --resume to continue it, or choose "
@@ -164,7 +169,7 @@ def eval_command(
     rows = read_episodes(episodes_path) if resume and episodes_path.exists() else []
     def settings(planner: str, composition: str) -> str:
         return run_settings(obstacles, controller_kind, finished_agents,
-                            refine_steps(refine, planner), composition)
+                            refine_steps(refine, planner), composition, detour_settings)
 
     for row in rows:
         expected = settings(row.planner.removesuffix(SEPARATE),

@@ -10,6 +10,7 @@ from typing import Optional
 import typer
 from rich.table import Table
 
+from mastl_cli.cli.options import detour_agents_option, detour_option
 from mastl_cli.cli.progress import progress_bar
 from mastl_cli.cli.render import print_json, stdout_console
 from mastl_cli.errors import MastlError
@@ -42,16 +43,8 @@ def eval_controller_command(
              "learned CBF), gcbf+ (the paper's: the policy alone), cbf-qp or nominal."),
     checkpoint: Optional[Path] = typer.Option(None, "--controller-checkpoint", metavar="DIR",
                                               help="A GCBF+ checkpoint directory."),
-    detour: Optional[bool] = typer.Option(
-        None, "--detour/--no-detour",
-        help="Turn stalled gcbf+ and cbf-qp agents whose straight path to the goal is blocked "
-             "by an obstacle along its boundary (mastl_cli/control/detour.py; default: on "
-             "for dubins and si)."),
-    detour_agents: Optional[bool] = typer.Option(
-        None, "--detour-agents/--no-detour-agents",
-        help="With the detour, treat other agents as blockers too, so that a stalled agent "
-             "turns past a neighbour in its way instead of waiting (default: on for gcbf+ "
-             "and gcbf+qp)."),
+    detour: Optional[bool] = detour_option(),
+    detour_agents: Optional[bool] = detour_agents_option(),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ):
     """Random starts and goals, a fixed number of steps: print safety_rate (never closer than

@@ -37,6 +37,25 @@ def separate_planners_option():
              "instead of the team's one planner.")
 
 
+def detour_option():
+    """--detour/--no-detour of the closed-loop commands (None: the env's default)."""
+    return typer.Option(
+        None, "--detour/--no-detour",
+        help="Turn stalled gcbf+ and cbf-qp agents whose straight path to the goal is blocked "
+             "by an obstacle along its boundary (mastl_cli/control/detour.py; default: on "
+             "for dubins and si).")
+
+
+def detour_agents_option():
+    """--detour-agents/--no-detour-agents of the closed-loop commands (None: on for the
+    learned controllers where the detour is on)."""
+    return typer.Option(
+        None, "--detour-agents/--no-detour-agents",
+        help="With the detour, treat other agents as blockers too, so that a stalled agent "
+             "turns past a neighbour in its way instead of waiting (default: on for gcbf+ "
+             "and gcbf+qp).")
+
+
 def refine_steps(refine: int | None, planner: str) -> int:
     """The refinement steps for this planner: 0 for all but the learned ones, the default
     where not given."""

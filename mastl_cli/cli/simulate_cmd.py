@@ -8,6 +8,7 @@ from typing import Optional
 import typer
 from rich.table import Table
 
+from mastl_cli.cli.options import detour_agents_option, detour_option
 from mastl_cli.cli.progress import progress_bar
 from mastl_cli.cli.render import print_json, stdout_console
 from mastl_cli.dsl.serialize import json_number
@@ -23,16 +24,8 @@ def simulate_command(
              "policy alone), cbf-qp or nominal."),
     checkpoint: Optional[Path] = typer.Option(None, "--controller-checkpoint", metavar="DIR",
                                               help="A GCBF+ checkpoint directory."),
-    detour: Optional[bool] = typer.Option(
-        None, "--detour/--no-detour",
-        help="Turn stalled gcbf+ and cbf-qp agents whose straight path to the goal is blocked "
-             "by an obstacle along its boundary (mastl_cli/control/detour.py; default: on "
-             "for dubins and si)."),
-    detour_agents: Optional[bool] = typer.Option(
-        None, "--detour-agents/--no-detour-agents",
-        help="With the detour, treat other agents as blockers too, so that a stalled agent "
-             "turns past a neighbour in its way instead of waiting (default: on for gcbf+ "
-             "and gcbf+qp)."),
+    detour: Optional[bool] = detour_option(),
+    detour_agents: Optional[bool] = detour_agents_option(),
     mcap: Optional[Path] = typer.Option(None, "--mcap", metavar="RUN.mcap",
                                         help="Write the run as MCAP for Foxglove."),
     csv: Optional[Path] = typer.Option(None, "--csv", metavar="RUN.csv",

@@ -42,6 +42,19 @@ def detour_default(env: Env) -> bool:
 AGENT_CLEARANCE = DETOUR_AGENT_CLEARANCE
 
 
+def detour_text(env: Env, kind: str, detour: bool | None, detour_agents: bool | None) -> str:
+    """The detour settings that differ from the env's and kind's defaults, as
+    'detour=on|off detour_agents=on|off' ('' where both are the defaults)."""
+    default = detour_default(env)
+    wanted = default if detour is None else detour
+    agents_default = wanted and kind in LEARNED
+    agents = agents_default if detour_agents is None else detour_agents
+    parts = [f"{key}={'on' if value else 'off'}" for key, value, usual in (
+        ("detour", wanted, default), ("detour_agents", agents, agents_default))
+        if value != usual]
+    return " ".join(parts)
+
+
 def _with_detour(controller, env: Env, detour: bool | None, detour_agents: bool | None = None):
     """`controller` wrapped in Detouring if asked, or by the env's default when detour is None;
     detour_agents (None: on for the learned kinds) makes other agents blockers too."""
@@ -99,4 +112,4 @@ def resolve_controller(kind: str | None, env: Env, checkpoint: Path | None = Non
 
 
 __all__ = ["AGENT_CLEARANCE", "CONTROLLERS", "DEFAULT_LEARNED", "NominalController",
-           "detour_default", "for_rollouts", "get_controller", "resolve_controller"]
+           "detour_default", "detour_text", "for_rollouts", "get_controller", "resolve_controller"]

@@ -254,11 +254,13 @@ SUMMARY_COLUMNS = tuple(field.name for field in fields(CellSummary))
 
 
 def run_settings(obstacles: int, controller: str, finished_agents: str, refine: int = 0,
-                 team: str = "") -> str:
+                 team: str = "", detour: str = "") -> str:
     """What, besides the cell, decides an episode's numbers: the episodes of one cell must
-    agree on it for their mean to mean anything."""
+    agree on it for their mean to mean anything. detour: control.detour_text's words, where
+    the run's detour is not the env's default."""
     return (f"obstacles={obstacles} controller={controller} finished_agents={finished_agents}"
-            + (f" refine={refine}" if refine else "") + (f" team={team}" if team else ""))
+            + (f" refine={refine}" if refine else "") + (f" team={team}" if team else "")
+            + (f" {detour}" if detour else ""))
 
 
 def summarize_cells(rows: Iterable[EpisodeRow]) -> list[CellSummary]:
