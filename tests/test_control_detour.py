@@ -110,6 +110,10 @@ def test_matches_a_brute_force_reference_on_random_scenes():
     assert turned > 10  # the scenes exercise the turns, not only the pass-through
 
 
+# jitted (each layout compiles once): eager, the op-by-op dispatch took 16 s of the suite
+jitted_detour_goals = jax.jit(detour_goals, static_argnames=("params", "config"))
+
+
 def test_obstacle_grid_gives_the_dense_detour_goals():
     # many obstacles (the grid is attached from 64 on), some crowding one corner so that more
     # than `nearby_obstacles` are near an agent and long ones span several cells
@@ -127,8 +131,8 @@ def test_obstacle_grid_gives_the_dense_detour_goals():
         dense = state_of(points, goals, obstacles)
         gridded = attach_obstacle_grid(dense, params)
         assert gridded.obstacle_grid is not None
-        expected = np.asarray(detour_goals(dense, params, config))
-        np.testing.assert_array_equal(np.asarray(detour_goals(gridded, params, config)),
+        expected = np.asarray(jitted_detour_goals(dense, params, config))
+        np.testing.assert_array_equal(np.asarray(jitted_detour_goals(gridded, params, config)),
                                       expected)
         turned += int(np.sum(np.any(expected != np.asarray(goals), axis=-1)))
     assert turned > 10
@@ -215,8 +219,8 @@ def test_detour_passes_goals_through_exactly_without_obstacles():
     params = dataclasses.replace(env.params, n_obstacles=0)
     state = env.reset(jax.random.PRNGKey(3), params, 8)
     controller = CbfQpController(env)
-    np.testing.assert_array_equal(Detouring(controller)(None, state, params),
-                                  controller(None, state, params))
+    act = jax.jit(lambda c, s: c(None, s, params), static_argnums=0)  # eager took 12 s
+    np.testing.assert_array_equal(act(Detouring(controller), state), act(controller, state))
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,7 @@
 """GCBF+: labels on constructed scenes, finite losses, a tiny training run, resume, loading."""
 
 import dataclasses
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -45,6 +46,13 @@ def scene(env, agents, obstacles=NO_OBSTACLES):
 
 
 @pytest.mark.slow
+# jitted (one compilation per env and scene shape): eager, the graphs' op-by-op dispatch took
+# 12 s of the suite
+@partial(jax.jit, static_argnums=(0, 2))
+def scene_labels(env, state, params):
+    return unsafe_agents(state, env.graph(state, params), env, params, GcbfConfig())
+
+
 def test_unsafe_labels_on_constructed_scenes():
     di = get_env("di")
     p = di.params
@@ -52,13 +60,11 @@ def test_unsafe_labels_on_constructed_scenes():
     agents = [[1.0, 1.0, 0, 0], [1.09, 1.0, 0, 0],
               [2.0, 2.0, 0.3, 0], [2.175, 2.0, 0, 0],
               [3.0, 1.0, -0.3, 0], [3.15, 1.0, 0, 0]]
-    state = scene(di, agents)
-    unsafe = unsafe_agents(state, di.graph(state, p), di, p, GcbfConfig())
+    unsafe = scene_labels(di, scene(di, agents), p)
     assert unsafe.tolist() == [True, True, True, True, False, False]
     # the single integrator has no velocity: only contact counts
     si = get_env("si")
-    state = scene(si, [row[:2] for row in agents])
-    unsafe = unsafe_agents(state, si.graph(state, si.params), si, si.params, GcbfConfig())
+    unsafe = scene_labels(si, scene(si, [row[:2] for row in agents]), si.params)
     assert unsafe.tolist() == [True, True, False, False, False, False]
     # an obstacle straight ahead of a Dubins car is unsafe, behind it is not
     dubins = get_env("dubins")
@@ -66,8 +72,7 @@ def test_unsafe_labels_on_constructed_scenes():
     ahead = scene(dubins, [[1.02, 1.0, 0.0, 0.5]], wall)  # the face is 0.13 = 2.6r ahead
     behind = scene(dubins, [[1.02, 1.0, np.pi, 0.5]], wall)
     for state, expected in ((ahead, True), (behind, False)):
-        graph = dubins.graph(state, dubins.params)
-        assert bool(unsafe_agents(state, graph, dubins, dubins.params, GcbfConfig())[0]) is expected
+        assert bool(scene_labels(dubins, state, dubins.params)[0]) is expected
 
 
 def test_safe_labels_match_a_loop():
@@ -187,10 +192,12 @@ def test_own_barrier_condition_is_the_jacobian_diagonal():
 def test_gcbf_qp_moves_only_the_actions_that_break_the_learned_condition():
     env, params, state = _crowded_dubins()
     weights = init_weights(jax.random.PRNGKey(2), env, TINY)
-    policy = GcbfController(env)(weights, state, params)
-    controller = GcbfQpController(env, alpha=1.0, slack_weight=1e3)
-    actions = controller(weights, state, params)
-    gain, offset = own_barrier_condition(weights["cbf"], state, policy, env, params, 1.0)
+    # jitted, the three of them: eager, their op-by-op dispatch took 9 s of the suite
+    act = jax.jit(lambda c, w, s: c(w, s, params), static_argnums=0)
+    policy = act(GcbfController(env), weights, state)
+    actions = act(GcbfQpController(env, alpha=1.0, slack_weight=1e3), weights, state)
+    gain, offset = jax.jit(lambda w, s, u: own_barrier_condition(w, s, u, env, params, 1.0))(
+        weights["cbf"], state, policy)
     limit = np.asarray(env.action_limit(params))
     for i in range(6):  # each agent's projection by hand
         g, u, b = np.asarray(gain[i], np.float64), np.asarray(policy[i], np.float64), \
