@@ -42,15 +42,21 @@ def detour_default(env: Env) -> bool:
 AGENT_CLEARANCE = DETOUR_AGENT_CLEARANCE
 
 
+def _detour_choice(env: Env, kind: str, detour: bool | None, detour_agents: bool | None
+                   ) -> tuple[bool, bool, bool]:
+    """(detour, detour_agents, the agents' default) as asked, None meaning the default: the
+    env's for the detour, on for the learned kinds where the detour is on for the agents."""
+    wanted = detour_default(env) if detour is None else detour
+    agents_default = wanted and kind in LEARNED
+    return wanted, agents_default if detour_agents is None else detour_agents, agents_default
+
+
 def detour_text(env: Env, kind: str, detour: bool | None, detour_agents: bool | None) -> str:
     """The detour settings that differ from the env's and kind's defaults, as
     'detour=on|off detour_agents=on|off' ('' where both are the defaults)."""
-    default = detour_default(env)
-    wanted = default if detour is None else detour
-    agents_default = wanted and kind in LEARNED
-    agents = agents_default if detour_agents is None else detour_agents
+    wanted, agents, agents_default = _detour_choice(env, kind, detour, detour_agents)
     parts = [f"{key}={'on' if value else 'off'}" for key, value, usual in (
-        ("detour", wanted, default), ("detour_agents", agents, agents_default))
+        ("detour", wanted, detour_default(env)), ("detour_agents", agents, agents_default))
         if value != usual]
     return " ".join(parts)
 
@@ -58,15 +64,14 @@ def detour_text(env: Env, kind: str, detour: bool | None, detour_agents: bool | 
 def _with_detour(controller, env: Env, detour: bool | None, detour_agents: bool | None = None):
     """`controller` wrapped in Detouring if asked, or by the env's default when detour is None;
     detour_agents (None: on for the learned kinds) makes other agents blockers too."""
-    wanted = detour_default(env) if detour is None else detour
-    if detour_agents is None:
-        detour_agents = wanted and getattr(controller, "name", "") in LEARNED
-    if detour_agents and not wanted:
+    wanted, agents, _ = _detour_choice(env, getattr(controller, "name", ""), detour,
+                                       detour_agents)
+    if agents and not wanted:
         raise MastlError("--detour-agents needs the detour; leave out --no-detour")
     if not wanted:
         return controller
     return Detouring(controller, DetourConfig(
-        agent_clearance=AGENT_CLEARANCE if detour_agents else None))
+        agent_clearance=AGENT_CLEARANCE if agents else None))
 
 
 def get_controller(name: str, env: Env, detour: bool | None = None,
