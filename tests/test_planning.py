@@ -637,3 +637,47 @@ def test_validation_keeps_the_weights_that_planned_held_out_episodes_best(spec):
     first_batch = jax.vmap(lambda k: env.reset(k, trainer.params, 3))(
         jax.random.split(jax.random.split(trainer.init().key, 2)[1], 2))
     assert not np.allclose(first_batch.agents[0], held_out.agents[0])
+
+
+def test_restart_copies_the_nearest_satisfied_plan_of_the_same_group():
+    from mastl_cli.planning.refine import RESTART_SHIFT, restart_plan
+
+    best = jnp.arange(5 * 3 * 2, dtype=jnp.float32).reshape(5, 3, 2)
+    quality = jnp.asarray([0.2, -0.1, 0.3, -0.01, -0.5])
+    starts = jnp.asarray([[0.0, 0.0], [0.0, 1.0], [3.0, 0.0], [3.0, 1.0], [1.0, 1.0]])
+    groups = jnp.asarray([0, 0, 0, 0, 1])
+    plans, any_restart = restart_plan(best, quality, starts, groups)
+    assert bool(any_restart)
+    # agent 1 is nearest agent 0, agent 3 nearest agent 2; each copy moves towards its start
+    np.testing.assert_allclose(plans[1], best[0] + jnp.asarray([0.0, RESTART_SHIFT]))
+    np.testing.assert_allclose(plans[3], best[2] + jnp.asarray([0.0, RESTART_SHIFT]))
+    # satisfied agents keep theirs; agent 4's group has no satisfied agent, so it keeps its own
+    for kept in (0, 2, 4):
+        np.testing.assert_array_equal(plans[kept], best[kept])
+    _, none = restart_plan(best, jnp.abs(quality) + 0.1, starts, groups)
+    assert not bool(none)
+
+
+def test_an_agent_refinement_cannot_fix_restarts_from_a_satisfied_neighbour(spec):
+    from mastl_cli.planning.refine import RESTART_SHIFT, refine_waypoints
+
+    env = get_env("si")
+    params = planning_params(env)
+    compiled = compile_spec(spec)
+    context = LossContext(compiled, env, params, None, None, 5, workspace_bounds(spec, 4.0))
+    config = PlannerTrainConfig(lambda_sep=1.0, separation_distance=0.3,
+                                robustness_target=0.15)
+    start = jax.tree.map(lambda a: a[0], planning_episodes(env, params, 2, [0]))
+    # agent 0 satisfies the spec (A, A, B, B, B at the centres); agent 1 visits B, then A
+    plans = jnp.asarray([[[0, 0], [0, 0], [2, 2], [2, 2], [2, 2]],
+                         [[2, 2], [2, 2], [0, 0], [0, 0], [0, 0]]], jnp.float32)
+    assert float(compiled.robustness(plans)[1]) < 0
+    # steps too small to move agent 1's plan: only the restart can satisfy it
+    refined = jax.jit(lambda p, s: refine_waypoints(p, s, context, config, 10,
+                                                    learning_rate=1e-6))(plans, start)
+    assert float(compiled.robustness(refined.waypoints)[1]) > 0.3
+    towards = start.agents[1, :2] - start.agents[0, :2]
+    shift = RESTART_SHIFT * towards / jnp.linalg.norm(towards)
+    np.testing.assert_allclose(refined.waypoints[1], plans[0] + shift, atol=1e-4)
+    np.testing.assert_array_equal(refined.waypoints[0], plans[0])
+    assert int(refined.steps) == 11  # the first descent's 10, and one step of the restart

@@ -14,7 +14,9 @@ def refine_option():
              "agents' waypoints jointly, on the planner's training loss without the "
              "controller rollout, stopping once every agent's waypoints are robust by the "
              "recipe's target; an agent keeps the network's waypoints unless refining raised "
-             "their exact robustness. planning_time_s includes it. Default 50; 0: off.")
+             "their exact robustness. Agents whose plans still fail the spec then restart "
+             "from the satisfied plan of the agent starting nearest them, for at most STEPS "
+             "more. planning_time_s includes it. Default 50; 0: off.")
 
 
 def team_option():

@@ -8,6 +8,13 @@ out: each Adam step would cost a closed-loop rollout. Each agent keeps its best 
 along the way by exact robustness, and the network's where refinement did not improve it;
 with obstacles, a path that comes nearer one than the obstacle clearance counts as robust
 only by up to the target less the shortfall (plan_quality).
+
+Descent cannot reorder an agent's visits: from a first guess that visits the regions in an
+order the spec rejects it stops on a saddle (bench/notes/2026-12-18-until-saddle.md). So an
+agent still unsatisfied after the first descent restarts from a copy of the satisfied plan of
+the agent that starts nearest it (any satisfying plan satisfies every agent of the same spec:
+the exact robustness reads the waypoints only), moved a little towards its own start so that
+the separation term can pull the copies apart, and the team descends once more.
 """
 
 from __future__ import annotations
@@ -50,13 +57,17 @@ def plan_quality(robustness: Array, clearance: Array, config) -> Array:
 def refine_waypoints(waypoints: Array, start: EnvState, context: LossContext, config,
                      steps: int, learning_rate: float = REFINE_LEARNING_RATE) -> Refinement:
     """The refined waypoints [N, T+1, 2] of one episode (`start` its state at t = 0) after at
-    most `steps` Adam steps on planner_loss without the rollout terms; `config` holds the loss
-    weights (a PlannerTrainConfig). It stops early once every agent's best waypoints are
+    most `steps` Adam steps on planner_loss without the rollout terms, then, if some agent's
+    plan still fails the spec while another's satisfies it, at most `steps` more from the
+    restart described above (restart_plan); `config` holds the loss weights (a
+    PlannerTrainConfig). The first descent stops early once every agent's best waypoints are
     robust by config.robustness_target (plan_quality; 0 without a target): the STL term's
     hinge stops pushing there, and most plans of a trained planner get there in a few steps.
-    Waypoints are not clipped into the workspace: where a plan spreads its agents beyond it,
-    clipping piles them on its edge (bench/notes/2026-12-17-refine-default.md). steps = 0
-    returns the waypoints unchanged."""
+    The restart stops once every agent's satisfy the spec (quality > 0): it is there for the
+    plans that fail, and the others have had their descent. Waypoints
+    are not clipped into the workspace: where a plan spreads its agents beyond it, clipping
+    piles them on its edge (bench/notes/2026-12-17-refine-default.md). steps = 0 returns the
+    waypoints unchanged."""
     if steps == 0:
         return Refinement(waypoints, jnp.zeros((), jnp.int32))
     optimizer = optax.adam(learning_rate)
@@ -71,24 +82,72 @@ def refine_waypoints(waypoints: Array, start: EnvState, context: LossContext, co
         return plan_quality(context.spec.robustness(plan),
                             path_clearance(start.agents[:, :2], plan, start.obstacles), config)
 
-    def unfinished(carry):
-        done, _, _, _, best_quality = carry
-        return (done < steps) & jnp.any(best_quality < enough)
+    def descend(plan, best, best_quality, limit, satisfied_is_enough):
+        def unfinished(carry):
+            done, _, _, _, best_quality = carry
+            short = jnp.where(satisfied_is_enough, best_quality <= 0, best_quality < enough)
+            return (done < limit) & jnp.any(short)
 
-    def step(carry):
-        done, plan, opt_state, best, best_quality = carry
-        updates, opt_state = optimizer.update(jax.grad(loss)(plan), opt_state, plan)
-        plan = optax.apply_updates(plan, updates)
-        score = quality(plan)
-        better = score > best_quality
-        best = jnp.where(better[:, None, None], plan, best)
-        return done + 1, plan, opt_state, best, jnp.maximum(score, best_quality)
+        def step(carry):
+            done, plan, opt_state, best, best_quality = carry
+            updates, opt_state = optimizer.update(jax.grad(loss)(plan), opt_state, plan)
+            plan = optax.apply_updates(plan, updates)
+            score = quality(plan)
+            better = score > best_quality
+            best = jnp.where(better[:, None, None], plan, best)
+            return done + 1, plan, opt_state, best, jnp.maximum(score, best_quality)
 
-    initial = (jnp.zeros((), jnp.int32), waypoints, optimizer.init(waypoints), waypoints,
-               quality(waypoints))
-    done, _, _, best, _ = jax.lax.while_loop(unfinished, step, initial)
+        done, _, _, best, best_quality = jax.lax.while_loop(
+            unfinished, step, (jnp.zeros((), jnp.int32), plan, optimizer.init(plan), best,
+                               best_quality))
+        return done, best, best_quality
+
+    groups = agent_groups(context.spec, len(waypoints))
+
+    def phase(index, carry):  # 0: from the network's plan; 1: the restart
+        done, best, best_quality = carry
+        restarted, can_restart = restart_plan(best, best_quality, start.agents[:, :2], groups)
+        first = index == 0
+        more, best, best_quality = descend(
+            jnp.where(first, waypoints, restarted), best, best_quality,
+            jnp.where(first | can_restart, steps, 0), ~first)
+        return done + more, best, best_quality
+
+    # a loop, not two calls, so that the descent is traced and compiled once
+    done, best, _ = jax.lax.fori_loop(0, 2, phase, (jnp.zeros((), jnp.int32), waypoints,
+                                                     quality(waypoints)))
     return Refinement(best, done)
 
 
-__all__ = ["DEFAULT_REFINE_STEPS", "REFINE_LEARNING_RATE", "Refinement", "plan_quality",
-           "refine_waypoints"]
+RESTART_SHIFT = 0.1  # m: a copy's move towards its agent's start
+
+
+def agent_groups(spec, n_agents: int) -> Array:
+    """[N] int: which spec each agent plans for (all 0 for a file's one spec)."""
+    assignment = getattr(spec, "assignment", None)
+    if assignment is None:
+        return jnp.zeros((n_agents,), jnp.int32)
+    return jnp.broadcast_to(jnp.asarray(assignment, jnp.int32), (n_agents,))
+
+
+def restart_plan(best: Array, best_quality: Array, start_positions: Array,
+                 groups: Array) -> tuple[Array, Array]:
+    """(plans [N, T+1, 2], whether any agent restarts): each agent whose best plan fails
+    (quality <= 0) takes the best plan of the satisfied agent (quality > 0) of its own group
+    whose start is nearest its own, moved RESTART_SHIFT towards its start; the others keep
+    theirs. An agent with no satisfied agent in its group keeps its own."""
+    satisfied = best_quality > 0
+    same_group = groups[:, None] == groups[None, :]
+    gaps = jnp.linalg.norm(start_positions[:, None] - start_positions[None, :], axis=-1)
+    donor_gaps = jnp.where(same_group & satisfied[None, :], gaps, jnp.inf)
+    donor = jnp.argmin(donor_gaps, axis=1)
+    restarts = ~satisfied & jnp.isfinite(donor_gaps[jnp.arange(len(best)), donor])
+    towards = start_positions - start_positions[donor]
+    shift = RESTART_SHIFT * towards / jnp.maximum(
+        jnp.linalg.norm(towards, axis=-1, keepdims=True), 1e-6)
+    copies = best[donor] + shift[:, None, :]
+    return jnp.where(restarts[:, None, None], copies, best), jnp.any(restarts)
+
+
+__all__ = ["DEFAULT_REFINE_STEPS", "REFINE_LEARNING_RATE", "RESTART_SHIFT", "Refinement",
+           "agent_groups", "plan_quality", "refine_waypoints", "restart_plan"]
