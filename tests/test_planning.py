@@ -639,8 +639,14 @@ def test_validation_keeps_the_weights_that_planned_held_out_episodes_best(spec):
     assert not np.allclose(first_batch.agents[0], held_out.agents[0])
 
 
-def test_restart_copies_the_nearest_satisfied_plan_of_the_same_group():
-    from mastl_cli.planning.refine import RESTART_SHIFT, restart_plan
+def test_restart_copies_the_nearest_satisfied_plan_of_the_same_group(spec):
+    from mastl_cli.planning.refine import RESTART_SHIFT, agent_groups, restart_plan
+    from mastl_cli.stl.robustness import CompiledTeam
+
+    compiled = compile_spec(spec)
+    np.testing.assert_array_equal(agent_groups(compiled, 3), [0, 0, 0])
+    np.testing.assert_array_equal(agent_groups(CompiledTeam((compiled, compiled), (1, 0, 1)), 3),
+                                  [1, 0, 1])
 
     best = jnp.arange(5 * 3 * 2, dtype=jnp.float32).reshape(5, 3, 2)
     quality = jnp.asarray([0.2, -0.1, 0.3, -0.01, -0.5])
