@@ -537,13 +537,19 @@ def test_separation_ramp_starts_at_zero_weight_and_reaches_the_full_weight(spec)
         PlannerTrainConfig(plan_robustness_target=-0.1)
 
 
-def test_refinement_raises_robustness_keeps_the_better_plan_and_vmaps(spec):
-    from mastl_cli.planning.refine import refine_waypoints
-
+def _refinement_context(spec):
+    """(env, params, compiled spec, LossContext) of test-time refinement on si, area 4."""
     env = get_env("si")
     params = planning_params(env)
     compiled = compile_spec(spec)
-    context = LossContext(compiled, env, params, None, None, 5, workspace_bounds(spec, 4.0))
+    return env, params, compiled, LossContext(compiled, env, params, None, None, 5,
+                                              workspace_bounds(spec, 4.0))
+
+
+def test_refinement_raises_robustness_keeps_the_better_plan_and_vmaps(spec):
+    from mastl_cli.planning.refine import refine_waypoints
+
+    env, params, compiled, context = _refinement_context(spec)
     config = PlannerTrainConfig(lambda_sep=1.0, separation_distance=0.3, lambda_workspace=10.0,
                                 lambda_length=0.01, robustness_target=0.15)
     starts = planning_episodes(env, params, 4, [0, 1])
@@ -579,10 +585,7 @@ def test_refinement_raises_robustness_keeps_the_better_plan_and_vmaps(spec):
 def test_refinement_moves_a_robust_plan_off_an_obstacle_across_its_path(spec):
     from mastl_cli.planning.refine import plan_quality, refine_waypoints
 
-    env = get_env("si")
-    params = planning_params(env)
-    compiled = compile_spec(spec)
-    context = LossContext(compiled, env, params, None, None, 5, workspace_bounds(spec, 4.0))
+    env, params, compiled, context = _refinement_context(spec)
     config = PlannerTrainConfig(lambda_workspace=10.0, lambda_length=0.01,
                                 robustness_target=0.15)
     # A, A, then straight across a box at (1, 1) to B, B, B: robust (0.5), but not drivable
@@ -667,10 +670,7 @@ def test_restart_copies_the_nearest_satisfied_plan_of_the_same_group(spec):
 def test_an_agent_refinement_cannot_fix_restarts_from_a_satisfied_neighbour(spec):
     from mastl_cli.planning.refine import RESTART_SHIFT, refine_waypoints
 
-    env = get_env("si")
-    params = planning_params(env)
-    compiled = compile_spec(spec)
-    context = LossContext(compiled, env, params, None, None, 5, workspace_bounds(spec, 4.0))
+    env, params, compiled, context = _refinement_context(spec)
     config = PlannerTrainConfig(lambda_sep=1.0, separation_distance=0.3,
                                 robustness_target=0.15)
     start = jax.tree.map(lambda a: a[0], planning_episodes(env, params, 2, [0]))
