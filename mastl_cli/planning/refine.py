@@ -63,10 +63,10 @@ def refine_waypoints(waypoints: Array, start: EnvState, context: LossContext, co
     PlannerTrainConfig). The first descent stops early once every agent's best waypoints are
     robust by config.robustness_target (plan_quality; 0 without a target): the STL term's
     hinge stops pushing there, and most plans of a trained planner get there in a few steps.
-    The restart stops once every agent's satisfy the spec (quality > 0): it is there for the
-    plans that fail, and the others have had their descent. Waypoints
-    are not clipped into the workspace: where a plan spreads its agents beyond it, clipping
-    piles them on its edge (bench/notes/2026-12-17-refine-default.md). steps = 0 returns the
+    The restart stops once every agent's plan satisfies the spec (quality > 0): it is there
+    for the plans that fail, and the others have had their descent. Waypoints are not
+    clipped into the workspace: where a plan spreads its agents beyond it, clipping piles
+    them on its edge (bench/notes/2026-12-17-refine-default.md). steps = 0 returns the
     waypoints unchanged."""
     if steps == 0:
         return Refinement(waypoints, jnp.zeros((), jnp.int32))
