@@ -28,6 +28,7 @@ from jax import Array
 
 from mastl_cli.envs import EnvState
 from mastl_cli.planning.losses import ROLLOUT_TERMS, LossContext, path_clearance, planner_loss
+from mastl_cli.stl.robustness import CompiledTeam
 
 DEFAULT_REFINE_STEPS = 50  # `mastl plan` and `mastl eval` for the learned planners (issue H)
 # m per step at most, about; 0.05 and 0.2 measured against it on 13 specs
@@ -124,10 +125,9 @@ RESTART_SHIFT = 0.1  # m: a copy's move towards its agent's start
 
 def agent_groups(spec, n_agents: int) -> Array:
     """[N] int: which spec each agent plans for (all 0 for a file's one spec)."""
-    assignment = getattr(spec, "assignment", None)
-    if assignment is None:
+    if not isinstance(spec, CompiledTeam):
         return jnp.zeros((n_agents,), jnp.int32)
-    return jnp.broadcast_to(jnp.asarray(assignment, jnp.int32), (n_agents,))
+    return jnp.broadcast_to(jnp.asarray(spec.assignment, jnp.int32), (n_agents,))
 
 
 def restart_plan(best: Array, best_quality: Array, start_positions: Array,
