@@ -46,19 +46,23 @@ def lidar_scan(positions: Array, obstacles: Obstacles, n_rays: int, max_range: f
 
 def _cast(positions: Array, starts: Array, ends: Array, side_mask: Array | None, n_rays: int,
           max_range: float) -> LidarScan:
-    """starts, ends [1 or N, S, 2]: the sides each agent tests; side_mask [N, S] or None."""
+    """starts, ends [1 or N, S, 2]: the sides each agent tests; side_mask [N, S] or None.
+
+    The sides run along the leading axis of the [S, N, R] tests, so the nearest hit is a
+    reduction over a major axis: XLA on the CPU reduces a minor axis several times slower
+    (N = 32 x 30 episodes, 128 sides: 12.8 ms with sides last, 1.9 ms first; same result)."""
     directions = ray_directions(n_rays)
-    sides = (ends - starts)[:, None, :, :]  # [., 1, S, 2]
-    to_start = starts[:, None, :, :] - positions[:, None, None, :]  # [N, 1, S, 2]
-    ray = directions[None, :, None, :]  # [1, R, 1, 2]
-    denominator = cross_2d(ray, sides)  # [., R, S]
+    sides = jnp.swapaxes(ends - starts, 0, 1)[:, :, None, :]  # [S, 1 or N, 1, 2]
+    to_start = (jnp.swapaxes(starts, 0, 1) - positions[None, :, :])[:, :, None, :]  # [S, N, 1, 2]
+    ray = directions[None, None, :, :]  # [1, 1, R, 2]
+    denominator = cross_2d(ray, sides)  # [S, ., R]
     parallel = denominator == 0
     safe_denominator = jnp.where(parallel, 1.0, denominator)
-    along_ray = cross_2d(to_start, sides) / safe_denominator  # [N, R, S]
+    along_ray = cross_2d(to_start, sides) / safe_denominator  # [S, N, R]
     along_side = cross_2d(to_start, ray) / safe_denominator
     hit = ~parallel & (along_ray >= 0) & (along_side >= 0) & (along_side <= 1)
     if side_mask is not None:
-        hit &= side_mask[:, None, :]
-    distances = jnp.min(along_ray, axis=-1, initial=max_range, where=hit)
+        hit &= side_mask.T[:, :, None]
+    distances = jnp.min(along_ray, axis=0, initial=max_range, where=hit)
     hit_points = positions[:, None, :] + distances[..., None] * directions[None, :, :]
     return LidarScan(distances=distances, hit_points=hit_points)

@@ -8,7 +8,6 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from mastl_cli.envs.geometry import safe_norm
 
 
 class Obstacles(NamedTuple):
@@ -48,12 +47,17 @@ def obstacle_edges(obstacles: Obstacles) -> tuple[Array, Array]:
 
 
 def signed_distance_to_obstacles(points: Array, obstacles: Obstacles) -> Array:
-    """[P, M] distance from each point to each rectangle: positive outside, <= 0 inside."""
-    offset = points[:, None, :] - obstacles.centers[None, :, :]
+    """[P, M] distance from each point to each rectangle: positive outside, <= 0 inside.
+
+    The two local axes are written out rather than stacked and reduced: XLA on the CPU
+    reduces a minor axis of length 2 many times slower (geometry.squared_norm)."""
+    offset_x = points[:, None, 0] - obstacles.centers[None, :, 0]
+    offset_y = points[:, None, 1] - obstacles.centers[None, :, 1]
     cos, sin = jnp.cos(obstacles.angles), jnp.sin(obstacles.angles)
-    local = jnp.stack([cos * offset[..., 0] + sin * offset[..., 1],
-                       -sin * offset[..., 0] + cos * offset[..., 1]], axis=-1)
-    excess = jnp.abs(local) - obstacles.half_sizes
-    outside = safe_norm(jnp.maximum(excess, 0.0))
-    inside = jnp.minimum(jnp.max(excess, axis=-1), 0.0)
+    excess_x = jnp.abs(cos * offset_x + sin * offset_y) - obstacles.half_sizes[:, 0]
+    excess_y = jnp.abs(-sin * offset_x + cos * offset_y) - obstacles.half_sizes[:, 1]
+    outside_sq = jnp.maximum(excess_x, 0.0) ** 2 + jnp.maximum(excess_y, 0.0) ** 2
+    positive = outside_sq > 0  # sqrt's gradient at 0 would be NaN
+    outside = jnp.where(positive, jnp.sqrt(jnp.where(positive, outside_sq, 1.0)), 0.0)
+    inside = jnp.minimum(jnp.maximum(excess_x, excess_y), 0.0)
     return outside + inside
