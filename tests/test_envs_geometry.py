@@ -19,6 +19,7 @@ from mastl_cli.envs import (
     signed_distance_to_obstacles,
 )
 from mastl_cli.envs.geometry import dot, squared_norm
+from mastl_cli.envs.obstacles import signed_distance_to_listed
 
 
 def numpy_corners(center, half_size, angle):
@@ -95,6 +96,19 @@ def test_signed_distance_matches_brute_force_inside_and_outside():
                           for rect in zip(*obstacles)] for p in points])
     np.testing.assert_allclose(distances, expected, atol=1e-5)
     assert np.any(expected < 0)
+
+
+def test_distance_to_listed_obstacles_equals_the_full_table_gathered():
+    points, obstacles = random_scene(4, n_agents=60, n_obstacles=12)
+    agent_points = points.reshape(6, 10, 2)  # six agents, ten points each
+    indices = jax.random.randint(jax.random.PRNGKey(5), (6, 5), 0, 12)
+    listed = np.asarray(signed_distance_to_listed(agent_points, obstacles, indices))
+    full = np.asarray(signed_distance_to_obstacles(points, obstacles)).reshape(6, 10, 12)
+    np.testing.assert_array_equal(listed, np.take_along_axis(full, np.asarray(indices)[:, None],
+                                                             axis=2))
+    gradient = jax.grad(lambda p: signed_distance_to_listed(p, obstacles, indices).sum())(
+        agent_points)
+    assert np.all(np.isfinite(gradient))
 
 
 @pytest.mark.slow

@@ -29,7 +29,11 @@ from mastl_cli.envs import EnvState, WorldParams
 from mastl_cli.envs.geometry import dot, safe_norm, squared_norm
 from mastl_cli.envs.neighbours import nearest_neighbours
 from mastl_cli.envs.obstacle_grid import first_cells, nearby_obstacles
-from mastl_cli.envs.obstacles import obstacle_corners, signed_distance_to_obstacles
+from mastl_cli.envs.obstacles import (
+    obstacle_corners,
+    signed_distance_to_listed,
+    signed_distance_to_obstacles,
+)
 
 _SAMPLING_SLACK = 0.01  # metres: a path along a wall samples it at slightly varying distances
 
@@ -109,20 +113,17 @@ def detour_goals(state: EnvState, params: WorldParams,
         indices, listed = nearby_obstacles(grid, position, n_obstacles,
                                            first_cells(grid, obstacle_corners(obstacles)),
                                            reach_cells)
-        near = jax.tree.map(lambda leaf: leaf[indices], obstacles)  # [N, K, ...]
-        own_gap = jax.vmap(lambda point, some: signed_distance_to_obstacles(point[None], some)[0]
-                           )(position, near)
+        own_gap = signed_distance_to_listed(position[:, None], obstacles, indices)[:, 0]
         own_gap = jnp.where(listed, own_gap, jnp.inf)  # [N, K]
     else:
-        near = None
+        indices = None
         own_gap = signed_distance_to_obstacles(position, obstacles)  # [N, M]
     if own_gap.shape[1] > config.nearby_obstacles:
         own_gap, nearest_slots = jax.lax.top_k(-own_gap, config.nearby_obstacles)
         own_gap = -own_gap
-        nearest_ids = nearest_slots if near is None else jnp.take_along_axis(
+        nearest_ids = nearest_slots if indices is None else jnp.take_along_axis(
             indices, nearest_slots, axis=1)
-        gaps = jax.vmap(signed_distance_to_obstacles)(
-            flat, jax.tree.map(lambda leaf: leaf[nearest_ids], obstacles))
+        gaps = signed_distance_to_listed(flat, obstacles, nearest_ids)
         gaps = jnp.where(jnp.isinf(own_gap)[:, None, :], jnp.inf, gaps)  # unlisted slots
     else:
         gaps = signed_distance_to_obstacles(flat.reshape(-1, 2), obstacles).reshape(

@@ -9,7 +9,6 @@ import jax.numpy as jnp
 from jax import Array
 
 
-
 class Obstacles(NamedTuple):
     """M rectangles. The first local axis of rectangle m points at angle `angles[m]` from +x."""
 
@@ -47,15 +46,34 @@ def obstacle_edges(obstacles: Obstacles) -> tuple[Array, Array]:
 
 
 def signed_distance_to_obstacles(points: Array, obstacles: Obstacles) -> Array:
-    """[P, M] distance from each point to each rectangle: positive outside, <= 0 inside.
+    """[P, M] distance from each point to each rectangle: positive outside, <= 0 inside."""
+    frames = _frames(obstacles)[:, None, :]  # [6, 1, M]
+    return _signed_distance(points[:, None, 0], points[:, None, 1], frames)
 
-    The two local axes are written out rather than stacked and reduced: XLA on the CPU
-    reduces a minor axis of length 2 many times slower (geometry.squared_norm)."""
-    offset_x = points[:, None, 0] - obstacles.centers[None, :, 0]
-    offset_y = points[:, None, 1] - obstacles.centers[None, :, 1]
-    cos, sin = jnp.cos(obstacles.angles), jnp.sin(obstacles.angles)
-    excess_x = jnp.abs(cos * offset_x + sin * offset_y) - obstacles.half_sizes[:, 0]
-    excess_y = jnp.abs(-sin * offset_x + cos * offset_y) - obstacles.half_sizes[:, 1]
+
+def signed_distance_to_listed(points: Array, obstacles: Obstacles, indices: Array) -> Array:
+    """[N, P, K] distance from each agent's points [N, P, 2] to the obstacles it lists,
+    indices [N, K] (as signed_distance_to_obstacles). One gather of a packed table: gathering
+    each field apart, and each angle's cosine and sine after, cost about 3x as much on the CPU
+    (1024 agents x 200 listed)."""
+    frames = _frames(obstacles)[:, indices][:, :, None, :]  # [6, N, 1, K]
+    return _signed_distance(points[..., 0, None], points[..., 1, None], frames)
+
+
+def _frames(obstacles: Obstacles) -> Array:
+    """[6, M]: centre x, y, half sizes, cosine and sine of the angle."""
+    return jnp.stack([obstacles.centers[:, 0], obstacles.centers[:, 1],
+                      obstacles.half_sizes[:, 0], obstacles.half_sizes[:, 1],
+                      jnp.cos(obstacles.angles), jnp.sin(obstacles.angles)])
+
+
+def _signed_distance(x: Array, y: Array, frames: Array) -> Array:
+    """The two local axes written out rather than stacked and reduced: XLA on the CPU reduces
+    a minor axis of length 2 many times slower (geometry.squared_norm)."""
+    center_x, center_y, half_x, half_y, cos, sin = frames
+    offset_x, offset_y = x - center_x, y - center_y
+    excess_x = jnp.abs(cos * offset_x + sin * offset_y) - half_x
+    excess_y = jnp.abs(-sin * offset_x + cos * offset_y) - half_y
     outside_sq = jnp.maximum(excess_x, 0.0) ** 2 + jnp.maximum(excess_y, 0.0) ** 2
     positive = outside_sq > 0  # sqrt's gradient at 0 would be NaN
     outside = jnp.where(positive, jnp.sqrt(jnp.where(positive, outside_sq, 1.0)), 0.0)

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 from jax import Array
 
 from mastl_cli.envs.neighbours import nearest_neighbours
 from mastl_cli.envs.obstacle_grid import nearby_obstacles
-from mastl_cli.envs.obstacles import signed_distance_to_obstacles
+from mastl_cli.envs.obstacles import signed_distance_to_listed, signed_distance_to_obstacles
 from mastl_cli.envs.world import EnvState, WorldParams
 
 
@@ -34,9 +33,7 @@ def min_obstacle_distance(state: EnvState) -> Array:
         distances = signed_distance_to_obstacles(positions, state.obstacles)
         return jnp.min(distances, axis=-1, initial=jnp.inf)
     indices, mask = nearby_obstacles(grid, positions, state.obstacles.centers.shape[0])
-    listed = jax.tree.map(lambda leaf: leaf[indices], state.obstacles)  # [N, K, ...]
-    distances = jax.vmap(lambda point, near: signed_distance_to_obstacles(point[None], near)[0])(
-        positions, listed)
+    distances = signed_distance_to_listed(positions[:, None], state.obstacles, indices)[:, 0]
     return jnp.min(distances, axis=-1, initial=jnp.inf, where=mask)
 
 
