@@ -16,8 +16,8 @@ from mastl_cli.envs import (
     min_obstacle_distance,
     sample_obstacles,
 )
-from mastl_cli.envs.obstacle_grid import build_obstacle_grid, cell_counts
-from mastl_cli.envs.obstacles import obstacle_corners
+from mastl_cli.envs.obstacle_grid import build_obstacle_grid, cell_counts, obstacles_in_reach
+from mastl_cli.envs.obstacles import obstacle_corners, signed_distance_to_obstacles
 from tests.test_envs_geometry import brute_force_lidar
 
 PARAMS = dataclasses.replace(get_env("si").params, area_size=6.0)
@@ -55,8 +55,22 @@ def test_grid_scans_equal_the_dense_scans(seed):
     assert np.sum(np.asarray(dense.distances) < RANGE) > 100  # the scene has hits to get right
     np.testing.assert_allclose(fast.distances, dense.distances, rtol=0, atol=1e-6)
     np.testing.assert_allclose(fast.hit_points, dense.hit_points, rtol=0, atol=1e-6)
-    # and the grid really narrows the search: far fewer listed than M per agent
-    assert gridded.obstacle_grid.cell_obstacles.shape[-1] * 9 < state.obstacles.centers.shape[0]
+    # and the grid really narrows the search: far fewer listed than M per agent, and LiDAR's
+    # own-cell table fewer than the 3 x 3 block
+    grid = gridded.obstacle_grid
+    assert grid.cell_obstacles.shape[-1] * 9 < state.obstacles.centers.shape[0]
+    assert grid.reach_obstacles.shape[-1] < grid.cell_obstacles.shape[-1] * 9
+
+
+def test_the_reach_table_lists_every_obstacle_within_the_sensing_radius():
+    state = _scene(5)
+    grid = attach_obstacle_grid(state, PARAMS).obstacle_grid
+    indices, mask = obstacles_in_reach(grid, state.agents, state.obstacles.centers.shape[0])
+    near = np.asarray(signed_distance_to_obstacles(state.agents, state.obstacles)) <= RANGE
+    listed = np.zeros_like(near)
+    for agent in range(near.shape[0]):
+        listed[agent, np.asarray(indices[agent])[np.asarray(mask[agent])]] = True
+    assert near.sum() > 50 and np.all(listed[near])
 
 
 def test_grid_distances_are_exact_within_a_cell_side():
@@ -86,6 +100,11 @@ def test_crowded_cells_grow_the_capacity_and_stay_exact():
     small = build_obstacle_grid(obstacle_corners(state.obstacles), PARAMS.area_size, RANGE, 3,
                                 8)
     assert bool(small.overflow)
+    reach_counts = cell_counts(obstacle_corners(state.obstacles), PARAMS.area_size, RANGE, RANGE)
+    assert gridded.obstacle_grid.reach_obstacles.shape[-1] >= int(np.max(reach_counts))
+    small_reach = build_obstacle_grid(obstacle_corners(state.obstacles), PARAMS.area_size, RANGE,
+                                      3, capacity, 5, 8)
+    assert bool(small_reach.overflow)
 
 
 def test_a_batch_of_episodes_gets_one_grid_each_and_graphs_equal_the_dense_ones():

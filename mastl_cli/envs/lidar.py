@@ -1,5 +1,5 @@
 """LiDAR: rays from each agent against obstacle sides (every side, or those of the obstacles an
-ObstacleGrid lists near the agent), vectorised over agents, rays, sides."""
+ObstacleGrid lists within reach of the agent), vectorised over agents, rays, sides."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from mastl_cli.envs.geometry import cross_2d
-from mastl_cli.envs.obstacle_grid import ObstacleGrid, nearby_obstacles
+from mastl_cli.envs.obstacle_grid import ObstacleGrid, obstacles_in_reach
 from mastl_cli.envs.obstacles import Obstacles, obstacle_corners, obstacle_edges
 
 
@@ -30,13 +30,13 @@ def lidar_scan(positions: Array, obstacles: Obstacles, n_rays: int, max_range: f
 
     Ray p + t d meets side a + s (b - a) where t = (a - p) x e / (d x e) and
     s = (a - p) x d / (d x e), with e = b - a; a hit needs t >= 0 and 0 <= s <= 1. Rays parallel
-    to a side never count as hitting it. Memory is N * n_rays * 4M floats, or with `grid` (cells
-    at least max_range wide) N * n_rays * 4 * 9 * capacity, with the same result.
+    to a side never count as hitting it. Memory is N * n_rays * 4M floats, or with `grid` (built
+    for a sensing radius >= max_range) N * n_rays * 4 * reach_capacity, with the same result.
     """
     if grid is None:
         starts, ends = obstacle_edges(obstacles)
         return _cast(positions, starts[None], ends[None], None, n_rays, max_range)
-    indices, mask = nearby_obstacles(grid, positions, obstacles.centers.shape[0])
+    indices, mask = obstacles_in_reach(grid, positions, obstacles.centers.shape[0])
     corners = obstacle_corners(obstacles)[indices]  # [N, K, 4, 2]
     n_agents = positions.shape[0]
     starts = corners.reshape(n_agents, -1, 2)
