@@ -16,7 +16,12 @@ from mastl_cli.envs import (
     min_obstacle_distance,
     sample_obstacles,
 )
-from mastl_cli.envs.obstacle_grid import build_obstacle_grid, cell_counts, obstacles_in_reach
+from mastl_cli.envs.obstacle_grid import (
+    REACH_MARGIN,
+    build_obstacle_grid,
+    cell_counts,
+    obstacles_in_reach,
+)
 from mastl_cli.envs.obstacles import obstacle_corners, signed_distance_to_obstacles
 from tests.test_envs_geometry import brute_force_lidar
 
@@ -62,11 +67,12 @@ def test_grid_scans_equal_the_dense_scans(seed):
     assert grid.reach_obstacles.shape[-1] < grid.cell_obstacles.shape[-1] * 9
 
 
-def test_the_reach_table_lists_every_obstacle_within_the_sensing_radius():
+def test_the_reach_table_lists_every_obstacle_within_its_reach():
     state = _scene(5)
     grid = attach_obstacle_grid(state, PARAMS).obstacle_grid
     indices, mask = obstacles_in_reach(grid, state.agents, state.obstacles.centers.shape[0])
-    near = np.asarray(signed_distance_to_obstacles(state.agents, state.obstacles)) <= RANGE
+    reach = RANGE + REACH_MARGIN  # the sensing radius and the detour's clearance
+    near = np.asarray(signed_distance_to_obstacles(state.agents, state.obstacles)) <= reach
     listed = np.zeros_like(near)
     for agent in range(near.shape[0]):
         listed[agent, np.asarray(indices[agent])[np.asarray(mask[agent])]] = True
@@ -100,7 +106,8 @@ def test_crowded_cells_grow_the_capacity_and_stay_exact():
     small = build_obstacle_grid(obstacle_corners(state.obstacles), PARAMS.area_size, RANGE, 3,
                                 8)
     assert bool(small.overflow)
-    reach_counts = cell_counts(obstacle_corners(state.obstacles), PARAMS.area_size, RANGE, RANGE)
+    reach_counts = cell_counts(obstacle_corners(state.obstacles), PARAMS.area_size, RANGE,
+                               RANGE + REACH_MARGIN)
     assert gridded.obstacle_grid.reach_obstacles.shape[-1] >= int(np.max(reach_counts))
     small_reach = build_obstacle_grid(obstacle_corners(state.obstacles), PARAMS.area_size, RANGE,
                                       3, capacity, 5, 8)

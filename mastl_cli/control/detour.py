@@ -28,7 +28,12 @@ from jax import Array
 from mastl_cli.envs import EnvState, WorldParams
 from mastl_cli.envs.geometry import dot, safe_norm, squared_norm
 from mastl_cli.envs.neighbours import nearest_neighbours
-from mastl_cli.envs.obstacle_grid import first_cells, nearby_obstacles
+from mastl_cli.envs.obstacle_grid import (
+    REACH_MARGIN,
+    first_cells,
+    nearby_obstacles,
+    obstacles_in_reach,
+)
 from mastl_cli.envs.obstacles import (
     obstacle_corners,
     signed_distance_to_listed,
@@ -105,14 +110,18 @@ def detour_goals(state: EnvState, params: WorldParams,
     obstacles = state.obstacles
     grid = state.obstacle_grid
     if grid is not None:
-        # the obstacles the grid lists near each agent, each once, in a block of cells wide
-        # enough for every one that can block: within the look-ahead plus the clearance
-        cell_side = params.area_size / grid.cell_obstacles.shape[0]
-        reach_cells = math.ceil((params.sensing_radius + config.clearance) / cell_side)
         n_obstacles = obstacles.centers.shape[0]
-        indices, listed = nearby_obstacles(grid, position, n_obstacles,
-                                           first_cells(grid, obstacle_corners(obstacles)),
-                                           reach_cells)
+        if config.clearance <= REACH_MARGIN:
+            # each obstacle within the look-ahead plus the clearance, once
+            indices, listed = obstacles_in_reach(grid, position, n_obstacles)
+        else:
+            # the obstacles the grid lists near each agent, each once, in a block of cells
+            # wide enough for every one that can block
+            cell_side = params.area_size / grid.cell_obstacles.shape[0]
+            reach_cells = math.ceil((params.sensing_radius + config.clearance) / cell_side)
+            indices, listed = nearby_obstacles(grid, position, n_obstacles,
+                                               first_cells(grid, obstacle_corners(obstacles)),
+                                               reach_cells)
         own_gap = signed_distance_to_listed(position[:, None], obstacles, indices)[:, 0]
         own_gap = jnp.where(listed, own_gap, jnp.inf)  # [N, K]
     else:

@@ -5,9 +5,10 @@ The grid covers [0, area_size]^2 with cells at least the sensing radius wide (po
 obstacle extents outside the area count in the border cells, as in `envs.neighbours`), so
 every obstacle within the sensing radius of an agent overlaps the agent's 3 x 3 block of
 cells. Each obstacle is listed in every cell its bounding box overlaps. A second table lists
-in each cell every obstacle within the sensing radius of some point of the cell (its bounding
-box grown by the radius overlaps the cell): LiDAR looks up the agent's own cell there, a
-fraction of the 3 x 3 block's listings (1024 agents and obstacles: 16 against 72). The tables
+in each cell every obstacle within the sensing radius plus REACH_MARGIN of some point of the
+cell (its bounding box grown by that much overlaps the cell): LiDAR and the detour look up the
+agent's own cell there, a fraction of the blocks' listings (1024 agents and obstacles: 16
+against 72 for LiDAR's 3 x 3 block, 200 for the detour's 5 x 5). The tables
 have a fixed capacity per cell, chosen by `attach_obstacle_grid` from the scenes themselves
 (the fullest cell, rounded up to a power of two, so that scenes of similar density share one
 compiled shape): no cell ever overflows and the scans equal the dense path's.
@@ -32,6 +33,9 @@ if TYPE_CHECKING:  # world imports this module for EnvState's field
 
 # Below this many obstacles the dense path is as cheap as the grid's 3 x 3 x capacity lookups.
 GRID_MIN_OBSTACLES = 64
+# Metres beyond the sensing radius the reach table covers: the detour checks its paths (within
+# the sensing radius) for obstacles nearer than its clearance (0.2 m by default).
+REACH_MARGIN = 0.2
 
 
 class ObstacleGrid(NamedTuple):
@@ -78,7 +82,8 @@ def build_obstacle_grid(corners: Array, area_size: float, sensing_radius: float,
     n_cells = grid_cells_per_side(sensing_radius, area_size)
     cell_side = jnp.asarray(area_size / n_cells, corners.dtype)
     cells, overflow = _bin(*_covered_cells(corners, cell_side, n_cells), n_cells, span, capacity)
-    reach, reach_overflow = _bin(*_covered_cells(corners, cell_side, n_cells, sensing_radius),
+    reach, reach_overflow = _bin(*_covered_cells(corners, cell_side, n_cells,
+                                                 sensing_radius + REACH_MARGIN),
                                  n_cells, reach_span or span, reach_capacity or capacity)
     return ObstacleGrid(cells, cell_side, overflow | reach_overflow, reach)
 
@@ -145,8 +150,8 @@ def nearby_obstacles(grid: ObstacleGrid, positions: Array, n_obstacles: int,
 def obstacles_in_reach(grid: ObstacleGrid, positions: Array, n_obstacles: int
                        ) -> tuple[Array, Array]:
     """(indices [N, reach_capacity], mask) of the obstacles the reach table lists in each
-    position's cell (masked slots hold index 0): every obstacle within the sensing radius
-    of the position is among them."""
+    position's cell, each once (masked slots hold index 0): every obstacle within the sensing
+    radius plus REACH_MARGIN of the position is among them."""
     n_cells = grid.cell_obstacles.shape[0]
     cell = jnp.clip(jnp.floor(positions / grid.cell_side), 0, n_cells - 1).astype(jnp.int32)
     listed = grid.reach_obstacles[cell[:, 1], cell[:, 0]]  # [N, C]
@@ -168,7 +173,7 @@ def attach_obstacle_grid(states: EnvState, params: WorldParams) -> EnvState:
     area, radius = params.area_size, params.sensing_radius
     power_of_two = lambda count: max(4, 1 << max(int(count) - 1, 0).bit_length())
     counts, span = _scene_sizes(corners, area, radius, 0.0)
-    reach_counts, reach_span = _scene_sizes(corners, area, radius, radius)
+    reach_counts, reach_span = _scene_sizes(corners, area, radius, radius + REACH_MARGIN)
     grid = _build_batch(corners, area, radius, int(span), power_of_two(counts),
                         int(reach_span), power_of_two(reach_counts))
     grid = jax.tree.map(lambda x: x.reshape(batch + x.shape[1:]), grid)
