@@ -190,8 +190,10 @@ def test_learned_kinds_detour_round_agents_by_default_and_others_when_asked(tmp_
     assert _with_detour(GcbfController(car), car, None, False).config.agent_clearance is None
     assert isinstance(_with_detour(GcbfController(get_env("di")), get_env("di"), None),
                       GcbfController)  # no detour by default, so no agents either
-    single = get_env("si")  # its GCBF+ stalls at obstacles: it detours (bench/notes)
-    assert _with_detour(GcbfController(single), single, None).config.agent_clearance == (
+    single = get_env("si")  # its GCBF+ stalls at obstacles: it detours, round them only
+    detoured = _with_detour(GcbfController(single), single, None)
+    assert isinstance(detoured, Detouring) and detoured.config.agent_clearance is None
+    assert _with_detour(GcbfController(single), single, None, True).config.agent_clearance == (
         AGENT_CLEARANCE)
     with pytest.raises(MastlError, match="leave out --no-detour"):
         get_controller("cbf-qp", car, detour=False, detour_agents=True)
@@ -208,6 +210,9 @@ def test_detour_text_names_only_what_differs_from_the_defaults():
     assert detour_text(car, "cbf-qp", None, True) == "detour_agents=on"
     assert detour_text(di, "gcbf+qp", True, None) == "detour=on"  # agents come with it
     assert detour_text(di, "gcbf+qp", True, False) == "detour=on detour_agents=off"
+    single = get_env("si")
+    assert detour_text(single, "gcbf+qp", None, False) == ""  # round obstacles only
+    assert detour_text(single, "gcbf+qp", None, True) == "detour_agents=on"
     # eval's resume check compares these words, so a detoured run is not resumed as a plain one
     assert run_settings(8, "gcbf+qp", "yield", 50, "", "detour=on") != run_settings(
         8, "gcbf+qp", "yield", 50)

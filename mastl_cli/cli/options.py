@@ -50,12 +50,12 @@ def detour_option():
 
 def detour_agents_option():
     """--detour-agents/--no-detour-agents of the closed-loop commands (None: on for the
-    learned controllers where the detour is on)."""
+    learned controllers where the detour is on, but for si: control.OBSTACLES_ONLY_DETOUR)."""
     return typer.Option(
         None, "--detour-agents/--no-detour-agents",
         help="With the detour, treat other agents as blockers too, so that a stalled agent "
              "turns past a neighbour in its way instead of waiting (default: on for gcbf+ "
-             "and gcbf+qp).")
+             "and gcbf+qp, but for si).")
 
 
 def refine_steps(refine: int | None, planner: str) -> int:

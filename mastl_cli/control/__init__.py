@@ -12,7 +12,10 @@ integrator slides past obstacles by itself and lost with it (0.93 to 0.89; N = 1
 0.781 to 0.750).
 For the learned kinds the detour also treats other agents as blockers (`detour_agents`): a
 learned CBF keeps a stalled agent about four radii from its neighbours, and in the crowd test
-(goals in the paper's regions) that deadlock is most of what GCBF+ loses (bench/notes).
+(goals in the paper's regions) that deadlock is most of what GCBF+ loses (bench/notes). Not
+for the single integrator: it has no velocity, so the detour counts it stalled whenever its
+path is blocked, and agents waiting behind a crowd at their waypoint were turned away from it
+for good (bench/notes/2026-12-18-si-controller.md).
 """
 
 from pathlib import Path
@@ -31,6 +34,8 @@ LEARNED = ("gcbf+", "gcbf+qp")
 # (bench/notes/2026-12-18-gcbfqp-default-planners.md)
 DEFAULT_LEARNED = "gcbf+qp"
 DETOUR_BY_DEFAULT = frozenset({"dubins", "si"})
+# envs whose learned kinds detour round obstacles only by default (see the module's text)
+OBSTACLES_ONLY_DETOUR = frozenset({"si"})
 
 
 def detour_default(env: Env) -> bool:
@@ -45,9 +50,10 @@ AGENT_CLEARANCE = DETOUR_AGENT_CLEARANCE
 def _detour_choice(env: Env, kind: str, detour: bool | None, detour_agents: bool | None
                    ) -> tuple[bool, bool, bool]:
     """(detour, detour_agents, the agents' default) as asked, None meaning the default: the
-    env's for the detour, on for the learned kinds where the detour is on for the agents."""
+    env's for the detour; for the agents, on for the learned kinds where the detour is on,
+    but for the envs of OBSTACLES_ONLY_DETOUR."""
     wanted = detour_default(env) if detour is None else detour
-    agents_default = wanted and kind in LEARNED
+    agents_default = wanted and kind in LEARNED and env.name not in OBSTACLES_ONLY_DETOUR
     return wanted, agents_default if detour_agents is None else detour_agents, agents_default
 
 
