@@ -27,6 +27,7 @@ from mastl_cli.planning.losses import (
     planner_loss,
     realized_times,
     separation,
+    separation_term,
     trace_robustness,
     workspace_bounds,
     workspace_term,
@@ -139,6 +140,28 @@ def test_separation_window_matches_a_loop_over_agent_pairs_and_times(window):
                         expected += max(0.6 - gap, 0.0) ** 2
     np.testing.assert_allclose(separation(jnp.asarray(plan), 0.6, window),
                                expected / (2 * 4 * 6), rtol=1e-5)
+
+
+def test_separation_samples_count_the_paths_between_waypoints_at_equal_times():
+    """Two agents that swap sides of a 4 m square meet midway between their waypoints: the
+    waypoints alone are always 4 m apart, the driven paths cross at (0, 0) at the same time."""
+    start = jnp.asarray([[[-2.0, 0.0, 0.0, 0.0], [2.0, 0.0, 0.0, 0.0]]], jnp.float32)
+    plans = jnp.asarray([[[[-2.0, 0.0], [2.0, 0.0]], [[2.0, 0.0], [-2.0, 0.0]]]], jnp.float32)
+    starts = EnvState(agents=start, goals=start[..., :2],
+                      obstacles=Obstacles(jnp.zeros((1, 0, 2)), jnp.zeros((1, 0, 2)),
+                                          jnp.zeros((1, 0))))
+    waypoints_only = PlannerTrainConfig(separation_distance=0.5)
+    assert float(separation_term(plans, starts, None, waypoints_only)) == 0.0
+    sampled = dataclasses.replace(waypoints_only, separation_samples=4)
+    points = np.asarray(path_points(start[0, :, :2], plans[0], 4))  # [2, 8, 2]
+    gap = lambda d: np.sqrt(np.sum(d**2) + 1e-8)  # the term's norm, smooth at 0
+    expected = sum(max(0.5 - gap(points[i, t] - points[1 - i, t]), 0.0) ** 2
+                   for i in range(2) for t in range(8)) / (2 * 2 * 8)
+    assert expected > 0  # the midpoints coincide
+    np.testing.assert_allclose(float(separation_term(plans, starts, None, sampled)), expected,
+                               rtol=1e-5)
+    with pytest.raises(MastlError, match="separation_samples"):
+        PlannerTrainConfig(separation_samples=-1)
 
 
 def test_realized_times_keep_reach_steps_and_extrapolate_the_rest_by_the_interval():

@@ -272,6 +272,11 @@ def separation_term(waypoints: Array, starts: EnvState, context: LossContext,
                     config) -> Array:
     if not config.separation_distance > 0:
         return jnp.zeros((), waypoints.dtype)
+    samples = config.separation_samples
+    if samples > 0:  # the path's points at equal plan times, `samples` per waypoint
+        points = path_points(starts.agents[..., :2], waypoints, samples)
+        return jnp.mean(jax.vmap(lambda plan: separation(
+            plan, config.separation_distance, config.separation_window * samples))(points))
     return jnp.mean(jax.vmap(lambda plan: separation(
         plan, config.separation_distance, config.separation_window))(waypoints))
 

@@ -31,6 +31,10 @@ class PlannerTrainConfig:
     separation_distance: float = 0.5  # waypoints of two agents at one plan time, at least
     # ... and also at plan times up to this many waypoints apart (losses.separation)
     separation_window: int = 0
+    # ... and also at this many points along each segment of the path, start included (0:
+    # the waypoints only): a plan whose agents all jump through one place between two
+    # waypoints crowds there although its waypoints are apart (losses.separation)
+    separation_samples: int = 0
     # lambda_sep and lambda_park ramp linearly from 0 to full between these fractions of the
     # steps (both 0: full from the start); a plan that first learns the spec is then spread
     separation_ramp: tuple[float, float] = (0.0, 0.0)
@@ -95,6 +99,8 @@ class PlannerTrainConfig:
         object.__setattr__(self, "also_n_agents", tuple(self.also_n_agents))
         if self.separation_window < 0:
             raise MastlError(f"separation_window must be >= 0, got {self.separation_window}")
+        if self.separation_samples < 0:
+            raise MastlError(f"separation_samples must be >= 0, got {self.separation_samples}")
         if self.validate_every < 0 or self.validation_episodes < 1:
             raise MastlError("validate_every must be >= 0 and validation_episodes >= 1")
         if any(n < 1 for n in (self.n_agents, *self.also_n_agents)):
