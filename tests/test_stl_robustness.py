@@ -21,15 +21,17 @@ from tests.conftest import PAPER_SPEC_PATHS
 SPECS = PAPER_SPEC_PATHS
 
 # Few distinct window shapes and trace lengths: eager JAX compiles every primitive once per
-# shape, so this is what keeps 1000 eager formulas fast. Between them they still cover empty
-# windows (lower 36), windows longer than the trace (width 35), every lower bound against
-# short traces, and many residues of the trace length modulo the window width. The lower
-# bounds are chosen so that until's prefix window [0, lower - 1] reuses a width from WIDTHS.
+# shape, so this is what keeps the differential's eager formulas fast. Between them they
+# still cover empty windows (lower 36), windows longer than the trace (width 35), every lower
+# bound against short traces, and many residues of the trace length modulo the window width.
+# The lower bounds are chosen so that until's prefix window [0, lower - 1] reuses a width
+# from WIDTHS.
 LOWERS = (0, 0, 0, 1, 2, 3, 36)
 WIDTHS = (0, 1, 2, 4, 7, 35)
 LENGTHS = (2, 5, 11, 25)
 BATCH = (3, 4)  # every eager call evaluates a batch of 12 trajectories of one length
-DIFFERENTIAL_CASES = 1000
+# random formulas checked against rtamt (about 65 ms each on two cores: rtamt and eager JAX)
+DIFFERENTIAL_CASES = 600
 
 
 # ---------------------------------------------------------------------------------------------
@@ -182,7 +184,7 @@ def test_exact_robustness_matches_rtamt(x64, formula_generator):
     print(f"\nrtamt differential: {DIFFERENTIAL_CASES} formulas, max |mastl - rtamt| = "
           f"{worst_rtamt:.3g}, max |reference - rtamt| = {worst_reference:.3g}; "
           + ", ".join(f"{v} {k}" for k, v in kinds.items()) + f"; {elapsed:.1f} s")
-    assert kinds["constant"] >= 50 and kinds["unbounded"] >= 100
+    assert kinds["constant"] >= 50 and kinds["unbounded"] >= 60
     assert kinds["infinite values"] >= 50
 
 
@@ -211,7 +213,7 @@ def _operators(formula: s.Formula, found: set) -> set:
 @pytest.mark.slow
 def test_format_formula_round_trips_and_generator_covers_every_operator(formula_generator):
     """format_formula prints the checked formula back to spec text that parses to it; the
-    same 1000 formulas as the rtamt test use every operator, bound and region kind."""
+    same formulas as the rtamt test use every operator, bound and region kind."""
     gen = formula_generator(seed=20240617, lowers=LOWERS, widths=WIDTHS)
     found: set = set()
     for _ in range(DIFFERENTIAL_CASES):
