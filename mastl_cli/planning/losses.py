@@ -273,12 +273,12 @@ def separation_term(waypoints: Array, starts: EnvState, context: LossContext,
     if not config.separation_distance > 0:
         return jnp.zeros((), waypoints.dtype)
     samples = config.separation_samples
-    if samples > 0:  # the path's points at equal plan times, `samples` per waypoint
-        points = path_points(starts.agents[..., :2], waypoints, samples)
-        return jnp.mean(jax.vmap(lambda plan: separation(
-            plan, config.separation_distance, config.separation_window * samples))(points))
+    # with samples, the path's points at equal plan times, `samples` per waypoint
+    points = waypoints if samples == 0 else path_points(starts.agents[..., :2], waypoints,
+                                                        samples)
+    window = config.separation_window * max(samples, 1)
     return jnp.mean(jax.vmap(lambda plan: separation(
-        plan, config.separation_distance, config.separation_window))(waypoints))
+        plan, config.separation_distance, window))(points))
 
 
 def parking_term(waypoints: Array, starts: EnvState, context: LossContext, config) -> Array:
