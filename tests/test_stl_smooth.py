@@ -38,9 +38,10 @@ def random_batch(gen, length: int, regions=()) -> np.ndarray:
 
 
 def over_temperatures(function, temperatures, dtype=jnp.float64):
-    """function(tau) for each tau, passed as an array: every call after the first reuses the
-    eager compilations (a Python float would work too, but an array matches a traced one)."""
-    return np.stack([np.asarray(function(jnp.asarray(tau, dtype))) for tau in temperatures])
+    """function(tau) for each tau, jitted and vmapped over the taus: one compilation per
+    formula. Eagerly, every call compiles the until's loops again (their bodies are new
+    closures each time), which made this the suite's slowest test but one."""
+    return np.asarray(jax.jit(jax.vmap(function))(jnp.asarray(temperatures, dtype)))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -59,12 +60,11 @@ def test_logsumexp_within_error_bound(x64, formula_generator):
         bound = smooth_error_bound(formula)
         assert math.isfinite(bound) and bound >= 0
         batch = jnp.asarray(random_batch(gen, LENGTHS[0], case.regions))
-        exact = np.asarray(compiled.trace(batch))
+        exact = np.asarray(jax.jit(compiled.trace)(batch))
         smooth = np.asarray(over_temperatures(lambda tau: compiled.trace(batch, tau),
                                               TEMPERATURES))
-        if index < 2:  # jit agrees with eager in smooth mode too, with a traced temperature
-            jitted = jax.jit(compiled.trace)
-            np.testing.assert_allclose(np.asarray(jitted(batch, jnp.asarray(10.0))), smooth[1],
+        if index < 2:  # eager agrees with jit in smooth mode too
+            np.testing.assert_allclose(np.asarray(compiled.trace(batch, 10.0)), smooth[1],
                                        rtol=1e-10, atol=1e-10)
         finite = np.isfinite(exact)
         checked += int(finite.sum())

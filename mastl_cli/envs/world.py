@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import partial
 from typing import Callable, NamedTuple
 
 import jax
@@ -153,6 +154,9 @@ def _uniform_in_a_region(key: Array, params: WorldParams) -> Array:
     return centre + jax.random.uniform(point_key, (2,), minval=-half, maxval=half)
 
 
+# jitted so that eager resets (one per evaluation cell, training batch or test) compile the
+# placement loops once per shape and world: eagerly, each call traced and compiled them again
+@partial(jax.jit, static_argnums=(1, 2, 4))
 def _sample_spread_points(key: Array, n_points: int, params: WorldParams,
                           obstacles: Obstacles,
                           draw_point: Callable[[Array, WorldParams], Array]) -> Array:
