@@ -27,8 +27,9 @@ from tests.conftest import PAPER_SPEC_PATHS
 SPEC_DIR = Path(__file__).resolve().parent.parent / "specs"
 SPECS = PAPER_SPEC_PATHS
 # loop and signal (T = 30) rarely prove the cheapest path optimal within seconds; their rho
-# is the best possible long before, which is all these tests need
-QUICK = MilpConfig(time_limit_s=3.0)
+# is the best possible long before, which is all these tests need (all five specs reach the
+# best rho, 0.5, within 1 s from both starts on an idle core; 1.5 s leaves room for a busy CI)
+QUICK = MilpConfig(time_limit_s=1.5)
 TOLERANCE = 1e-6
 
 

@@ -16,6 +16,7 @@ TrainState is a pytree, so a checkpoint of it resumes bit-for-bit.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import platform
 from dataclasses import dataclass
@@ -149,6 +150,9 @@ def world_params(env: Env, config: TrainConfig) -> WorldParams:
                                area_size=config.area_size)
 
 
+# memoised: a resumed or repeated run in the same process (a notebook, the tests) reuses the
+# compiled iteration instead of tracing and compiling it again
+@functools.lru_cache(maxsize=8)
 def make_train(env: Env, gcbf: GcbfConfig, config: TrainConfig) -> Trainer:
     params = world_params(env, config)
     steps = config.iterations * config.updates_per_iteration
