@@ -217,6 +217,40 @@ def test_entry_points_match_a_walked_straight_line():
             starts[agent], waypoints[agent], 0.3), atol=1e-3)
 
 
+def test_entry_points_gradient_matches_finite_differences(x64):
+    # the gradient is written out by hand (a custom VJP), so check it, jitted and vmapped
+    # over agents, against central differences, with one waypoint of each agent reached
+    # where the agent already stands (the projection's other branch)
+    rng = np.random.default_rng(5)
+    starts = rng.uniform(-2, 2, (4, 2))
+    waypoints = rng.uniform(-2, 2, (4, 6, 2))
+    entries = np.asarray(entry_points(jnp.asarray(starts), jnp.asarray(waypoints), 0.3))
+    heading = rng.normal(size=(4, 2))
+    waypoints[:, 3] = entries[:, 2] + 0.1 * heading / np.linalg.norm(heading, axis=-1,
+                                                                      keepdims=True)
+    cotangent = rng.normal(size=(6, 2))
+
+    def loss(start, plan):
+        return jnp.sum(cotangent * entry_points(start, plan, 0.3))
+
+    start_grads, plan_grads = jax.jit(jax.vmap(jax.grad(loss, argnums=(0, 1))))(
+        jnp.asarray(starts), jnp.asarray(waypoints))
+    assert float(jnp.abs(plan_grads[:, 3]).max()) == 0.0  # reached without moving
+    value = jax.jit(loss)
+    step = 1e-6
+    for agent in range(4):
+        for array, grads in ((starts, start_grads), (waypoints, plan_grads)):
+            numeric = np.zeros(array.shape[1:])
+            for index in np.ndindex(*array.shape[1:]):
+                moved = [starts[agent].copy(), waypoints[agent].copy()]
+                which = 0 if array is starts else 1
+                moved[which][index] += step
+                up = float(value(*moved))
+                moved[which][index] -= 2 * step
+                numeric[index] = (up - float(value(*moved))) / (2 * step)
+            np.testing.assert_allclose(grads[agent], numeric, atol=1e-6)
+
+
 def test_entry_points_are_where_the_closed_loop_records_late_reaches():
     # a single integrator under u_ref heads straight for its waypoint; with interval 1 it is
     # always late, so each reach is recorded where it first comes within r_goal

@@ -11,7 +11,8 @@ def squared_norm(vectors: Array) -> Array:
     CPU reduces a minor axis of length 2 far slower than it adds two slices (min over 8
     neighbours of 48 points' squared gaps, 30 x 32 agents: 7.6 ms as a reduction, 0.38 ms
     written out). XLA may fuse the sum into a multiply-add, so it can differ from a reduction
-    by an ulp: use it where only comparisons and rankings depend on it."""
+    by an ulp: use it where comparisons, rankings or losses depend on it, not where a value
+    must equal a reference's bit for bit."""
     if vectors.shape[-1] == 2:
         return vectors[..., 0] ** 2 + vectors[..., 1] ** 2
     return jnp.sum(vectors**2, axis=-1)

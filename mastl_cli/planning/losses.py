@@ -19,6 +19,7 @@ the dynamics, with gradients through both:
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Any, Callable, NamedTuple
 
 import jax
@@ -44,6 +45,20 @@ def stl_robustness(spec: CompiledSpec, waypoints: Array, temperature: float,
     return spec.robustness(waypoints, temperature, operator)
 
 
+def _entries_by_time(start: Array, waypoints: Array, goal_radius: float) -> Array:
+    """entry_points with time leading: [T+1, ..., 2]."""
+
+    def step(previous, waypoint):
+        offset = previous - waypoint
+        gap = jnp.sqrt(squared_norm(offset) + 1e-12)[..., None]
+        entry = jnp.where(gap < goal_radius, previous, waypoint + goal_radius * offset / gap)
+        return entry, entry
+
+    _, entries = jax.lax.scan(step, start, jnp.moveaxis(waypoints, -2, 0))
+    return entries
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(2,))
 def entry_points(start: Array, waypoints: Array, goal_radius: float) -> Array:
     """Where a straight-line follower first comes within `goal_radius` of each waypoint
     [..., T+1, 2], heading from `start` [..., 2] to waypoint 0, then from each such point to
@@ -51,16 +66,49 @@ def entry_points(start: Array, waypoints: Array, goal_radius: float) -> Array:
 
     The follower records its position when it reaches a waypoint (mastl_cli.sim.closed_loop),
     and with the paper's intervals the agents run late, so that position lies on the radius,
-    not at the waypoint: this is the reach trace the spec is finally scored on."""
+    not at the waypoint: this is the reach trace the spec is finally scored on.
 
-    def step(previous, waypoint):
-        offset = previous - waypoint
-        gap = jnp.sqrt(jnp.sum(offset**2, axis=-1, keepdims=True) + 1e-12)
-        entry = jnp.where(gap < goal_radius, previous, waypoint + goal_radius * offset / gap)
-        return entry, entry
+    Its gradient is written out (_entry_points_backward): autodiff of the scan saved seven
+    intermediates per step and read them back in a second loop of as many small ops, which
+    was about half of a refinement step on the CPU (signal, N = 32)."""
+    return jnp.moveaxis(_entries_by_time(start, waypoints, goal_radius), 0, -2)
 
-    _, entries = jax.lax.scan(step, start, jnp.moveaxis(waypoints, -2, 0))
-    return jnp.moveaxis(entries, 0, -2)
+
+def _entry_points_forward(start, waypoints, goal_radius):
+    entries = entry_points(start, waypoints, goal_radius)
+    return entries, (start, waypoints, entries)
+
+
+def _entry_points_backward(goal_radius, residuals, cotangent):
+    """Each entry is its previous one projected onto the ball of radius r around its
+    waypoint: e = p where p lies inside it, else e = w + r o / g with o = p - w and
+    g = sqrt(|o|^2 + eps), whose Jacobian in p is (r / g) (I - u u^T) with u = o / g and in w
+    is I less that. Both are symmetric, so each step's pull-back is a few multiply-adds, and
+    what the steps share (o, g, inside) comes from the saved entries at once."""
+    start, waypoints, entries = residuals
+    previous = jnp.concatenate([start[..., None, :], entries[..., :-1, :]], axis=-2)
+    offset = previous - waypoints
+    gap = jnp.sqrt(squared_norm(offset) + 1e-12)[..., None]
+    inside = gap < goal_radius
+    unit = offset / gap
+
+    def back(later, step):  # `later`: the cotangent the next entry passes to this one
+        entry_cotangent, unit, gap, inside = step
+        pulled = entry_cotangent + later
+        along = (unit[..., 0] * pulled[..., 0] + unit[..., 1] * pulled[..., 1])[..., None]
+        towards_previous = jnp.where(inside, pulled, goal_radius / gap * (
+            pulled - unit * along))
+        return towards_previous, pulled - towards_previous
+
+    time_first = lambda a: jnp.moveaxis(a, -2, 0)
+    start_cotangent, waypoint_cotangents = jax.lax.scan(
+        back, jnp.zeros_like(start),
+        (time_first(cotangent), time_first(unit), time_first(gap), time_first(inside)),
+        reverse=True)
+    return start_cotangent, jnp.moveaxis(waypoint_cotangents, 0, -2)
+
+
+entry_points.defvjp(_entry_points_forward, _entry_points_backward)
 
 
 def trace_robustness(spec: CompiledSpec, waypoints: Array, starts: Array, trace: str,
@@ -105,7 +153,7 @@ def achievability(kind: str, env: Env, params: WorldParams, controller: Callable
     segments = waypoints.shape[1] if kind == "paper" else 1
     reached = follow_synchronously(env, params, controller, weights, start, waypoints,
                                    interval, segments)
-    gap_sq = jnp.sum((reached - waypoints[:, :segments]) ** 2, axis=-1)
+    gap_sq = squared_norm(reached - waypoints[:, :segments])
     if kind == "code":
         return gap_sq[:, 0]
     # sqrt(x + eps): the norm's gradient is undefined at 0
@@ -114,7 +162,7 @@ def achievability(kind: str, env: Env, params: WorldParams, controller: Callable
 
 def _closeness(offsets: Array, distance: float) -> Array:
     """Sum of relu(distance - |offset|)^2 over offsets [N, N, ...] between different agents."""
-    gaps = jnp.sqrt(jnp.sum(offsets**2, axis=-1) + 1e-8)  # sqrt(x + eps): smooth at 0
+    gaps = jnp.sqrt(squared_norm(offsets) + 1e-8)  # sqrt(x + eps): smooth at 0
     others = ~jnp.eye(offsets.shape[0], dtype=bool).reshape(offsets.shape[:2] + (1,) * (
         gaps.ndim - 2))
     return jnp.sum(jnp.where(others, jax.nn.relu(distance - gaps) ** 2, 0.0))
@@ -294,7 +342,7 @@ def workspace_term(waypoints: Array, starts: EnvState, context: LossContext,
     robots drive there before they finish."""
     low, high = (jnp.asarray(corner, waypoints.dtype) for corner in context.workspace)
     beyond = jax.nn.relu(low - waypoints) + jax.nn.relu(waypoints - high)
-    return jnp.mean(jnp.sum(beyond**2, axis=-1))
+    return jnp.mean(squared_norm(beyond))
 
 
 def length_term(waypoints: Array, starts: EnvState, context: LossContext, config) -> Array:
@@ -303,7 +351,7 @@ def length_term(waypoints: Array, starts: EnvState, context: LossContext, config
     path = jnp.concatenate([starts.agents[..., None, :2], waypoints], axis=-2)
     steps = jnp.diff(path, axis=-2)
     # sqrt(x + eps): the norm's gradient is undefined at 0
-    return jnp.mean(jnp.sum(jnp.sqrt(jnp.sum(steps**2, axis=-1) + 1e-8), axis=-1))
+    return jnp.mean(jnp.sum(jnp.sqrt(squared_norm(steps) + 1e-8), axis=-1))
 
 
 def obstacle_term(waypoints: Array, starts: EnvState, context: LossContext,
