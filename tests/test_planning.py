@@ -318,6 +318,20 @@ def test_workspace_holds_the_area_and_every_region_and_counts_squared_overshoot(
                                rtol=1e-6)
 
 
+def test_workspace_inset_pulls_only_the_sides_that_reach_the_outside_edge():
+    # outside counts beyond the 4 m area grown by 0.5 m: [-0.5, 4.5]
+    along_edge = parse_spec("const T = 3\nplan length = T, interval = 5\n"
+                            "region A = box(center=(0, 0), size=1.0)\n"
+                            "region F = ball(center=(6, 2), radius=0.5)\n"
+                            "spec = eventually[0, T] in(A) and eventually[0, T] in(F)\n",
+                            "edge.stl")
+    # A reaches the edge at x = y = -0.5 and is pulled in; F lies beyond x = 4.5 and keeps
+    # its side; the top side (the area's own 4.0) is already 0.5 inside the edge
+    assert workspace_bounds(along_edge, 4.0, 0.2) == ((-0.3, -0.3), (6.5, 4.0))
+    np.testing.assert_allclose(workspace_bounds(along_edge, 4.0, 0.7), ((0.2, 0.2), (6.5, 3.8)))
+    assert workspace_bounds(along_edge, 4.0) == ((-0.5, -0.5), (6.5, 4.0))
+
+
 def test_length_is_the_driven_path_from_the_start_through_every_waypoint():
     rng = np.random.default_rng(4)
     plans = rng.uniform(0, 4, (2, 3, 5, 2))

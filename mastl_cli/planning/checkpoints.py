@@ -123,9 +123,10 @@ def load_learned_planner(spec: Spec, env: Env, params: WorldParams, planner: str
                          f"pass --planner {config.kind} or another checkpoint")
     spec_ids = None if agent_specs is None else jnp.asarray(
         [spec.names.index(name) for name in agent_specs], jnp.int32)
-    context = LossContext(compile_agents(spec, agent_specs), env, params, None, None,
-                          spec.plan.interval, workspace_bounds(spec, params.area_size))
     loss_config = _training_config(directory, metadata) if refine else None
+    inset = 0.0 if loss_config is None else loss_config.workspace_inset
+    context = LossContext(compile_agents(spec, agent_specs), env, params, None, None,
+                          spec.plan.interval, workspace_bounds(spec, params.area_size, inset))
 
     def plan(weights, state):
         waypoints = plan_waypoints(weights, state, env, params, config, spec.plan.length,

@@ -42,8 +42,11 @@ class PlannerTrainConfig:
     # of the others (0: off)
     parking_distance: float = 0.0
     lambda_park: float = 10.0
-    # waypoints outside the area grown to hold the spec's regions (losses.workspace_term)
+    # waypoints outside the area grown to hold the spec's regions (losses.workspace_term),
+    # that bound kept this far (m) inside the edge where plans count as outside
+    # (losses.workspace_bounds)
     lambda_workspace: float = 0.0
+    workspace_inset: float = 0.0
     # the path each agent drives, start through its waypoints (losses.length_term), ramped in
     # between these fractions of the steps like the separation
     lambda_length: float = 0.0
@@ -101,6 +104,8 @@ class PlannerTrainConfig:
             raise MastlError(f"separation_window must be >= 0, got {self.separation_window}")
         if self.separation_samples < 0:
             raise MastlError(f"separation_samples must be >= 0, got {self.separation_samples}")
+        if self.workspace_inset < 0:
+            raise MastlError(f"workspace_inset must be >= 0 (m), got {self.workspace_inset}")
         if self.validate_every < 0 or self.validation_episodes < 1:
             raise MastlError("validate_every must be >= 0 and validation_episodes >= 1")
         if any(n < 1 for n in (self.n_agents, *self.also_n_agents)):

@@ -155,7 +155,8 @@ def make_train(env: Env, spec: Spec, planner: PlannerConfig, config: PlannerTrai
     members = tuple(compile_spec(spec.member(name)) for name in spec.names)
     base_context = LossContext(compile_spec(spec) if not spec.is_team else None, env, params,
                                controller, controller_weights, spec.plan.interval,
-                               workspace_bounds(spec, config.area_size))
+                               workspace_bounds(spec, config.area_size,
+                                                config.workspace_inset))
 
     def scorer(spec_ids: Array | None):
         """What scores a batch's agents: the spec, or each agent's own member."""
