@@ -29,7 +29,7 @@ from jax import Array
 from mastl_cli.dsl import spec as s
 from mastl_cli.envs import Env, EnvState, Obstacles, WorldParams, signed_distance_to_obstacles
 from mastl_cli.envs.geometry import squared_norm
-from mastl_cli.planning.measures import OUTSIDE_MARGIN
+from mastl_cli.planning.measures import outside_edges
 from mastl_cli.stl import CompiledSpec
 
 ACHIEVABILITY = ("paper", "code", "none")
@@ -256,8 +256,8 @@ def workspace_bounds(spec: s.Spec, area_size: float, inset: float = 0.0
                      ) -> tuple[tuple[float, float], tuple[float, float]]:
     """((x_low, y_low), (x_high, y_high)): the area [0, L]^2 grown to hold every region of the
     spec, where its waypoints belong (a region beyond the area may still be visited). With
-    `inset` (m), a side that reaches the edge of what plan_measures counts as outside (the
-    area grown by OUTSIDE_MARGIN) without crossing it is pulled `inset` inside that edge: the
+    `inset` (m), a side that reaches the edge of what plan_measures counts as outside
+    (measures.outside_edges) without crossing it is pulled `inset` inside that edge: the
     workspace term is a soft penalty, and with its bound on that edge the waypoints of a plan
     that visits a region lying along it end up a few cm past it
     (bench/notes/2026-12-17-ce-and-refine-rate.md). A region beyond the edge keeps its side."""
@@ -270,7 +270,7 @@ def workspace_bounds(spec: s.Spec, area_size: float, inset: float = 0.0
         for axis in range(2):
             low[axis] = min(low[axis], region.center[axis] - reach[axis])
             high[axis] = max(high[axis], region.center[axis] + reach[axis])
-    edge_low, edge_high = -OUTSIDE_MARGIN, area_size + OUTSIDE_MARGIN
+    edge_low, edge_high = outside_edges(area_size)
     for axis in range(2):
         if low[axis] >= edge_low:
             low[axis] = max(low[axis], edge_low + inset)

@@ -16,6 +16,11 @@ from mastl_cli.stl import compile_agents
 OUTSIDE_MARGIN = 0.5
 
 
+def outside_edges(area_size: float) -> tuple[float, float]:
+    """(low, high) on both axes: a waypoint beyond either counts as outside the workspace."""
+    return -OUTSIDE_MARGIN, area_size + OUTSIDE_MARGIN
+
+
 class PlanMeasures(NamedTuple):
     robustness: np.ndarray  # [..., N]: exact robustness of each agent's waypoints
     length_m: np.ndarray  # [..., N]: the waypoint path's length
@@ -42,9 +47,9 @@ def plan_measures(spec: Spec, waypoints, area_size: float,
     robustness = np.asarray(jax.jit(compiled.robustness)(waypoints), np.float64)
     steps = np.diff(waypoints.astype(np.float64), axis=-2)
     length = np.sum(np.linalg.norm(steps, axis=-1), axis=-1)
-    low, high = -OUTSIDE_MARGIN, area_size + OUTSIDE_MARGIN
+    low, high = outside_edges(area_size)
     outside = np.any((waypoints < low) | (waypoints > high), axis=-1)  # [..., N, T+1]
     return PlanMeasures(robustness, length, np.mean(outside, axis=-1))
 
 
-__all__ = ["OUTSIDE_MARGIN", "PlanMeasures", "plan_measures"]
+__all__ = ["OUTSIDE_MARGIN", "PlanMeasures", "outside_edges", "plan_measures"]
