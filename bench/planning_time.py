@@ -2,12 +2,13 @@
 """Warm planning time of the shipped learned planners, as `mastl plan` measures it.
 
     python bench/planning_time.py [--env dubins] [--n 8 32 128] [--refine 0 50] [--seeds 5]
-        [--csv OUT.csv]
+        [--spec FILE.stl ...] [--planner-root DIR] [--csv OUT.csv]
 
-For each shipped spec, N, learned planner and refinement (`mastl plan --refine STEPS`): one
-episode per seed (planning_episode, as `mastl plan --seed S`), the plan compiled once, then
-timed warm 20 times to block_until_ready (planning.timing.time_warm, the plan JSON's
-planning_time_s). The table gives the median over seeds of those means, in milliseconds.
+For each spec (the five shipped ones, or each --spec file), N, learned planner and
+refinement (`mastl plan --refine STEPS`): one episode per seed (planning_episode, as `mastl
+plan --seed S`), the plan compiled once, then timed warm 20 times to block_until_ready
+(planning.timing.time_warm, the plan JSON's planning_time_s). The table gives the median over
+seeds of those means, in milliseconds.
 """
 
 from __future__ import annotations
@@ -38,6 +39,9 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--planner", nargs="+", default=["gnn-ode", "ode"])
     parser.add_argument("--csv", metavar="OUT.csv", help="also write the table as CSV")
+    parser.add_argument("--spec", type=Path, action="append",
+                        help="a spec file to time instead of the five (repeatable; its "
+                             "planner from --planner-root DIR/STEM/ENV/PLANNER)")
     parser.add_argument("--planner-root", type=Path,
                         help="planners from DIR/SPEC/ENV/PLANNER (default: the shipped ones)")
     args = parser.parse_args()
@@ -47,8 +51,10 @@ def main() -> None:
     header = ["spec", "N", *(f"{planner}{f' refine {refine}' if refine else ''} (ms)"
                              for planner, refine in columns)]
     rows = []
-    for name in SPECS:
-        spec = load_spec(ROOT / "specs" / f"{name}.stl")
+    paths = args.spec or [ROOT / "specs" / f"{name}.stl" for name in SPECS]
+    for path in paths:
+        name = path.stem
+        spec = load_spec(path)
         for n in args.n:
             row = [name, str(n)]
             for planner, refine in columns:
