@@ -375,3 +375,50 @@ def test_jitted_gradients_equal_eager_ones_with_several_batch_axes(x64, operator
                                        jitted):
         assert optimised.shape == shape
         np.testing.assert_allclose(optimised, eager, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("operator", OPERATORS)
+def test_robustness_at_start_equals_the_trace_at_zero(x64, formula_generator, operator):
+    """`robustness` computes t = 0 alone (until's recurrence along one window); it must give
+    the whole trace's value at t = 0, and the same gradient, in exact and smooth mode, on
+    random formulas (until with lower bounds, windows past the end, unbounded ones) and on
+    traces shorter and longer than their windows."""
+    gen = formula_generator(seed=606, lowers=LOWERS, widths=WIDTHS)
+    rng = np.random.default_rng(607)
+    header = ("plan length = 10, interval = 1\nregion A = box(center=(0, 1), size=2)\n"
+              "region B = ball(center=(2, 1), radius=1.5)\n")
+    texts = [header + f"spec = {formula}\n" for formula in (
+        "in(A) until[0, 3] in(B)",  # the window ends inside the trace
+        "(not in(B)) until[0, 20] in(A) and eventually in(B)",  # ... past its end
+        "x > 0 until[2, 4] (y < 1 or in(A))",
+        "not (in(A) until[1, 2] x > 1) or in(A) until in(B)")]
+    texts += [gen.case().spec_text for _ in range(6)]
+    compared = 0
+    for index, text in enumerate(texts):
+        compiled = compile_spec(parse_spec(text))
+        length = LENGTHS[index % 2]
+        batch = jnp.asarray(rng.uniform(-1.5, 3.5, size=BATCH + (length, 2)))
+
+        def both(batch, tau):
+            at_start = lambda b: compiled.robustness(b, tau, operator)
+            at_zero = lambda b: compiled.trace(b, tau, operator)[..., 0]
+            values = (at_start(batch), at_zero(batch), compiled.robustness(batch),
+                      compiled.trace(batch)[..., 0])
+            grads = [jax.grad(lambda b, f=f: jnp.sum(jnp.clip(f(b), -1e3, 1e3)))(batch)
+                     for f in (at_start, at_zero)]
+            return values, grads
+
+        (smooth, smooth_ref, exact, exact_ref), (grad, grad_ref) = jax.jit(both)(
+            batch, jnp.asarray(float(rng.choice([2.0, 10.0]))))
+        label = f"case {index}: {text}"
+        # stand-ins for infinity (empty windows) differ by log(count) / tau from BIG, as
+        # many fill values as the trace's window held: compared by sign only
+        finite = np.abs(smooth_ref) < BIG / 2
+        compared += int(finite.sum())
+        np.testing.assert_allclose(smooth[finite], smooth_ref[finite], rtol=1e-9, atol=1e-9,
+                                   err_msg=label)
+        np.testing.assert_array_equal(np.sign(smooth[~finite]), np.sign(smooth_ref[~finite]))
+        assert (np.abs(smooth[~finite]) >= BIG / 2).all(), label
+        np.testing.assert_array_equal(exact, exact_ref, err_msg=label)
+        np.testing.assert_allclose(grad, grad_ref, rtol=1e-7, atol=1e-9, err_msg=label)
+    assert compared >= 60

@@ -16,7 +16,9 @@ stands in -BIG / +BIG for the infinities of empty windows and the constants fals
 Costs: eventually, always and (exact) until are O(T) per operator with windowed reductions
 (van Herk / Gil-Werman blocks and associative scans), never a T x T mask, except that a
 window of at most SHORT_WINDOW steps reduces its shifted copies (O(T * width), faster at that
-size); smooth bounded until is O(T * (b - a)) by its recurrence.
+size); smooth bounded until is O(T * (b - a)) by its recurrence. The robustness at t = 0
+(what planning reads) evaluates each temporal operator under the formula's boolean top at
+t = 0 alone: one reduction for eventually and always, O(b - a) for until.
 """
 
 from __future__ import annotations
@@ -40,6 +42,10 @@ BIG = 1e9  # smooth mode's stand-in for infinity: far beyond any distance, finit
 # the CPU that made refinement's gradient 3-5x slower at the paper's T = 15-30
 # (bench/notes/2026-12-17-refine-time.md). Wider windows keep the O(T) blocks.
 SHORT_WINDOW = 32
+# An until read at t = 0 alone unrolls its recurrence over its window up to this length: a
+# few fused elementwise ops per step on [batch] vectors; longer ones (long traces) keep the
+# trace's loop, whose graph does not grow with the window
+UNROLLED_UNTIL = 128
 
 
 # A reduction is a commutative monoid over "lifted" values: lift, combine, then lower back.
@@ -107,6 +113,12 @@ class _Semantics:
     def min(self, stacked):
         return -self.max(-stacked)
 
+    def max_pair(self, first, second):
+        return self.max(jnp.stack([first, second]))
+
+    def min_pair(self, first, second):
+        return self.min(jnp.stack([first, second]))
+
     def shift(self, signal, lower: int, fill):
         """signal[t + lower], filled beyond the end of the trace."""
         n = signal.shape[-1]
@@ -157,7 +169,7 @@ class _Semantics:
                                 lower, -self.infinity)
         if lower == 0:
             return from_lower
-        return self.min(jnp.stack([self.window_min(left, 0, lower - 1), from_lower]))
+        return self.min_pair(self.window_min(left, 0, lower - 1), from_lower)
 
     def until_from_now(self, left, right, width: int | None):
         """phi U[0, width] psi."""
@@ -168,14 +180,14 @@ class _Semantics:
 
         def widen(_, reach):  # phi U[0, k] psi from phi U[0, k-1] psi
             later = self.shift(reach, 1, -self.infinity)
-            return self.max(jnp.stack([right, self.min(jnp.stack([left, later]))]))
+            return self.max_pair(right, self.min_pair(left, later))
 
         return lax.fori_loop(0, width, widen, right)
 
     def _smooth_unbounded_until(self, left, right):
         def back(later, now):
             phi, psi = now
-            value = self.max(jnp.stack([psi, self.min(jnp.stack([phi, later]))]))
+            value = self.max_pair(psi, self.min_pair(phi, later))
             return value, value
 
         start = jnp.full(left.shape[:-1], -self.infinity, left.dtype)
@@ -283,6 +295,58 @@ def _trace(formula: s.Formula, position, semantics: _Semantics):
     raise TypeError(f"not a formula: {formula!r}")
 
 
+def _at_start(formula: s.Formula, position, semantics: _Semantics):
+    """Robustness at t = 0 only, [...]: the same values as _trace(...)[..., 0], computing each
+    temporal operator at time 0 alone where its parents read nothing else. Boolean operators
+    pass t = 0 down; a temporal operator needs its operands' whole traces, but only one window
+    of them: eventually and always reduce it once, and until runs its recurrence back along
+    that window alone, on [batch] vectors (the trace's recurrence widens every step of every
+    time, which took most of refinement's time on a spec whose until spans the plan)."""
+    recurse = lambda f: _at_start(f, position, semantics)
+    trace = lambda f: _trace(f, position, semantics)
+    n = position.shape[-2]
+    match formula:
+        case s.Not(operand=operand):
+            return -recurse(operand)
+        case s.And(operands=operands):
+            return semantics.min(jnp.stack([recurse(op) for op in operands]))
+        case s.Or(operands=operands):
+            return semantics.max(jnp.stack([recurse(op) for op in operands]))
+        case s.Implies(left=left, right=right):
+            return semantics.max(jnp.stack([-recurse(left), recurse(right)]))
+        case s.Eventually(lower=lower, upper=upper, operand=operand):
+            return _window_at_start(semantics.max, trace(operand), lower, upper,
+                                    -semantics.infinity)
+        case s.Always(lower=lower, upper=upper, operand=operand):
+            return _window_at_start(semantics.min, trace(operand), lower, upper,
+                                    semantics.infinity)
+        case s.Until(lower=lower, upper=upper, left=left, right=right) if (
+                lower < n and min(n - 1 if upper is None else upper, n - 1) - lower
+                < UNROLLED_UNTIL):
+            phi, psi = trace(left), trace(right)
+            # the trace's recurrence from its end: past the trace, -inf; at the window's end
+            # (when the trace reaches it), psi alone
+            if upper is not None and upper <= n - 1:
+                later, first = psi[..., upper], upper - 1
+            else:
+                later, first = jnp.full(phi.shape[:-1], -semantics.infinity, phi.dtype), n - 1
+            for t in range(first, lower - 1, -1):
+                later = semantics.max_pair(psi[..., t], semantics.min_pair(phi[..., t], later))
+            if lower == 0:
+                return later
+            held = _window_at_start(semantics.min, phi, 0, lower - 1, semantics.infinity)
+            return semantics.min_pair(held, later)
+    return trace(formula)[..., 0]
+
+
+def _window_at_start(reduce, signal, lower: int, upper: int | None, empty):
+    """reduce over signal[..., lower .. upper] (cut at the end of the trace); empty if none."""
+    window = signal[..., lower:None if upper is None else upper + 1]
+    if window.shape[-1] == 0:
+        return jnp.full(signal.shape[:-1], empty, signal.dtype)
+    return reduce(jnp.moveaxis(window, -1, 0))
+
+
 def _semantics(temperature, operator: str, dtype) -> _Semantics:
     if temperature is None:
         return _Semantics(_exact_max(), exact=True)
@@ -307,6 +371,15 @@ class CompiledSpec:
 
     def trace(self, trajectory, temperature=None, operator: SmoothOperator = "logsumexp"):
         """Robustness at every time step: [..., time]."""
+        return self._evaluate(_trace, trajectory, temperature, operator)
+
+    def robustness(self, trajectory, temperature=None,
+                   operator: SmoothOperator = "logsumexp"):
+        """Robustness at t = 0: [...]; the same values as trace(...)[..., 0]."""
+        return self._evaluate(lambda *args: _at_start(*args)[..., None], trajectory,
+                              temperature, operator)[..., 0]
+
+    def _evaluate(self, evaluate, trajectory, temperature, operator):
         position = jnp.asarray(trajectory)
         if not jnp.issubdtype(position.dtype, jnp.floating):
             position = position.astype(jnp.float32)
@@ -317,13 +390,8 @@ class CompiledSpec:
         # miscompiles the softmax gradient (bench/notes/2026-12-16-xla-softmax-gradient.md)
         batch = position.shape[:-2]
         flat = position.reshape((-1,) + position.shape[-2:])
-        values = _trace(self.formula, flat, _semantics(temperature, operator, position.dtype))
+        values = evaluate(self.formula, flat, _semantics(temperature, operator, position.dtype))
         return values.reshape(batch + values.shape[-1:])
-
-    def robustness(self, trajectory, temperature=None,
-                   operator: SmoothOperator = "logsumexp"):
-        """Robustness at t = 0: [...]."""
-        return self.trace(trajectory, temperature, operator)[..., 0]
 
 
 def compile_spec(spec: s.Spec | s.Formula) -> CompiledSpec:
