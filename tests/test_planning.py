@@ -24,6 +24,7 @@ from mastl_cli.planning.losses import (
     parking,
     path_clearance,
     path_points,
+    plan_overshoot,
     planner_loss,
     realized_times,
     separation,
@@ -666,7 +667,7 @@ def test_refinement_moves_a_robust_plan_off_an_obstacle_across_its_path(spec):
     start = jax.tree.map(lambda a: a[0], _one_agent_episode((0.1, -0.1), obstacles))
     clearance = path_clearance(start.agents[:, :2], plan, obstacles)
     assert float(clearance[0]) < 0
-    quality = plan_quality(compiled.robustness(plan), clearance, config)
+    quality = plan_quality(compiled.robustness(plan), clearance, jnp.zeros(1), config)
     assert float(quality[0]) < 0.15 + float(clearance[0]) - 0.2 + 1e-6
     refined = refine_waypoints(plan, start, context, config, 60)
     assert 0 < int(refined.steps) < 60
@@ -677,6 +678,39 @@ def test_refinement_moves_a_robust_plan_off_an_obstacle_across_its_path(spec):
     kept = refine_waypoints(plan, start, context, blind, 60)
     assert int(kept.steps) == 0
     np.testing.assert_array_equal(kept.waypoints, plan)
+
+
+def test_refinement_brings_a_robust_plan_back_inside_the_workspace(spec):
+    from mastl_cli.planning.refine import plan_quality, refine_waypoints
+
+    env, params, compiled, context = _refinement_context(spec)
+    config = PlannerTrainConfig(lambda_workspace=10.0, lambda_length=0.01,
+                                robustness_target=0.15)
+    # robust (0.5: A at waypoint 0, B from 2 on), but waypoint 1 is 0.2 m beyond the edge
+    # where plans count as outside (x = -0.5; region A reaches it)
+    plan = jnp.asarray([[[0, 0], [-0.7, 0], [2, 2], [2, 2], [2, 2]]], jnp.float32)
+    start = jax.tree.map(lambda a: a[0], _one_agent_episode((0.1, -0.1), Obstacles(
+        jnp.zeros((0, 2)), jnp.zeros((0, 2)), jnp.zeros((0,)))))
+    overshoot = plan_overshoot(plan, context)
+    np.testing.assert_allclose(overshoot, [0.2], atol=1e-6)
+    quality = plan_quality(compiled.robustness(plan), jnp.full(1, jnp.inf), overshoot, config)
+    np.testing.assert_allclose(quality, [0.15 - 0.2], atol=1e-6)
+    refined = refine_waypoints(plan, start, context, config, 60)
+    assert 0 < int(refined.steps) < 60
+    assert float(plan_overshoot(refined.waypoints, context)[0]) == 0.0
+    assert float(compiled.robustness(refined.waypoints)[0]) >= 0.15
+    # without the workspace term nothing moves it, and the plan stays as it is
+    blind = dataclasses.replace(config, lambda_workspace=0.0)
+    kept = refine_waypoints(plan, start, context, blind, 60)
+    assert int(kept.steps) == 0
+    np.testing.assert_array_equal(kept.waypoints, plan)
+    # inside the edge (the area grown by 0.5 m) is inside; a region beyond it widens it
+    inside = plan.at[0, 1].set(jnp.asarray([4.4, 4.45]))
+    assert float(plan_overshoot(inside, context)[0]) == 0.0
+    wide = context._replace(workspace=((-0.5, -0.5), (6.0, 4.0)))
+    for point, expected in (((5.9, 2.0), 0.0), ((6.3, 2.0), 0.3), ((2.0, 4.8), 0.3)):
+        far = plan.at[0, 1].set(jnp.asarray(point))
+        np.testing.assert_allclose(plan_overshoot(far, wide), [expected], atol=1e-6)
 
 
 @pytest.mark.slow

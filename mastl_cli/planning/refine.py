@@ -6,8 +6,9 @@ mastl_cli.planning.losses with the checkpoint's weights) with respect to the way
 themselves. The terms that roll out through the safe controller (achievability) are left
 out: each Adam step would cost a closed-loop rollout. Each agent keeps its best waypoints
 along the way by exact robustness, and the network's where refinement did not improve it;
-with obstacles, a path that comes nearer one than the obstacle clearance counts as robust
-only by up to the target less the shortfall (plan_quality).
+with obstacles, a path that comes nearer one than the obstacle clearance, and any plan with a
+waypoint outside the workspace, counts as robust only by up to the target less the shortfall
+(plan_quality).
 
 Descent cannot reorder an agent's visits: from a first guess that visits the regions in an
 order the spec rejects it stops on a saddle (bench/notes/2026-12-18-until-saddle.md). So an
@@ -27,7 +28,13 @@ import optax
 from jax import Array
 
 from mastl_cli.envs import EnvState
-from mastl_cli.planning.losses import ROLLOUT_TERMS, LossContext, path_clearance, planner_loss
+from mastl_cli.planning.losses import (
+    ROLLOUT_TERMS,
+    LossContext,
+    path_clearance,
+    plan_overshoot,
+    planner_loss,
+)
 from mastl_cli.stl.robustness import CompiledTeam
 
 DEFAULT_REFINE_STEPS = 50  # `mastl plan` and `mastl eval` for the learned planners (issue H)
@@ -41,18 +48,22 @@ class Refinement(NamedTuple):
     steps: Array  # the Adam steps taken (int32)
 
 
-def plan_quality(robustness: Array, clearance: Array, config) -> Array:
-    """[N]: what refinement maximises per agent, from its plan's exact robustness [N] and
-    path clearance [N] (losses.path_clearance). A path clear by config.obstacle_clearance
-    scores its robustness; a path nearer an obstacle scores at most the robustness target
-    (0 without one) less its shortfall, so a plan is not kept for being robust when its
-    agent cannot drive it, and refinement stops only once every path is clear too. With the
-    obstacle term off (lambda_obstacle 0), the robustness alone."""
-    if not config.lambda_obstacle > 0:
-        return robustness
-    shortfall = clearance - config.obstacle_clearance
-    capped = jnp.minimum(robustness, config.robustness_target or 0.0) + shortfall
-    return jnp.where(shortfall >= 0, robustness, capped)
+def plan_quality(robustness: Array, clearance: Array, overshoot: Array, config) -> Array:
+    """[N]: what refinement maximises per agent, from its plan's exact robustness [N], path
+    clearance [N] (losses.path_clearance) and overshoot [N] (losses.plan_overshoot). A path
+    clear by config.obstacle_clearance whose waypoints stay inside scores its robustness; one
+    nearer an obstacle, or with a waypoint outside, scores at most the robustness target (0
+    without one) less the shortfall and the overshoot, so a plan is not kept for being robust
+    when its agent cannot drive it or it leaves the workspace, and refinement stops only once
+    every path is clear and inside too. Each part counts only with its term on
+    (lambda_obstacle, lambda_workspace), the term that refinement moves it by."""
+    deficit = jnp.zeros_like(robustness)
+    if config.lambda_obstacle > 0:
+        deficit = deficit + jax.nn.relu(config.obstacle_clearance - clearance)
+    if config.lambda_workspace > 0:
+        deficit = deficit + overshoot
+    capped = jnp.minimum(robustness, config.robustness_target or 0.0) - deficit
+    return jnp.where(deficit > 0, capped, robustness)
 
 
 def refine_waypoints(waypoints: Array, start: EnvState, context: LossContext, config,
@@ -81,7 +92,8 @@ def refine_waypoints(waypoints: Array, start: EnvState, context: LossContext, co
 
     def quality(plan):
         return plan_quality(context.spec.robustness(plan),
-                            path_clearance(start.agents[:, :2], plan, start.obstacles), config)
+                            path_clearance(start.agents[:, :2], plan, start.obstacles),
+                            plan_overshoot(plan, context), config)
 
     def descend(plan, best, best_quality, limit, satisfied_is_enough):
         def unfinished(carry):
