@@ -619,7 +619,7 @@ def _refinement_context(spec):
 
 
 def test_refinement_raises_robustness_keeps_the_better_plan_and_vmaps(spec):
-    from mastl_cli.planning.refine import refine_waypoints
+    from mastl_cli.planning.refine import path_lengths, refine_waypoints
 
     env, params, compiled, context = _refinement_context(spec)
     config = PlannerTrainConfig(lambda_sep=1.0, separation_distance=0.3, lambda_workspace=10.0,
@@ -643,15 +643,26 @@ def test_refinement_raises_robustness_keeps_the_better_plan_and_vmaps(spec):
     assert int(one.steps) == int(taken[1])
     second = plans[1]
     assert refine_waypoints(second, starts, context, config, 0).waypoints is second
-    # it stops once every agent is robust by the target: at once for plans at the centres
-    # (robustness 0.5), after some steps, but before the cap, for random ones
+    # the first descent runs all its steps (no restart: every agent is satisfied); plans at
+    # the centres (robustness 0.5, a box's most) cannot become more robust, and stay
     centred = jnp.broadcast_to(plans[0, 0], plans[1].shape)
     start = jax.tree.map(lambda a: a[1], starts)
-    assert int(refine_waypoints(centred, start, context, config, 60).steps) == 0
-    assert 0 < int(taken[1]) < 60
+    kept = refine_waypoints(centred, start, context, config, 60)
+    assert int(kept.steps) == 60
+    np.testing.assert_array_equal(kept.waypoints, centred)
+    assert int(taken[1]) == 60
     assert float(jnp.min(compiled.robustness(refined[1]))) >= config.robustness_target
-    unreachable = dataclasses.replace(config, robustness_target=0.6)  # above a box's 0.5
-    assert int(refine_waypoints(plans[1], start, context, unreachable, 60).steps) == 60
+    # past the target it goes on and keeps the shortest plan that stays robust by it: a plan
+    # robust by 0.05 (A at its edge) with a 3 m detour reaches 0.15 in a step or two, and
+    # the detour shrinks over the rest of the descent
+    detour = jnp.asarray([[[0.45, 0], [3.5, 0.5], [2, 2], [2, 2], [2, 2]]], jnp.float32)
+    alone = jax.tree.map(lambda a: a[:1], start)
+    straightened = refine_waypoints(detour, alone, context, config, 60).waypoints
+    assert float(compiled.robustness(straightened)[0]) >= config.robustness_target
+    before, after = (float(path_lengths(alone.agents[:, :2], p)[0])
+                     for p in (detour, straightened))
+    # (6.7 m -> 3.7 m; the most robust plan along the same descent is 4.7 m)
+    assert after < before - 2.5, (before, after)
 
 
 def test_refinement_moves_a_robust_plan_off_an_obstacle_across_its_path(spec):
@@ -670,13 +681,11 @@ def test_refinement_moves_a_robust_plan_off_an_obstacle_across_its_path(spec):
     quality = plan_quality(compiled.robustness(plan), clearance, jnp.zeros(1), config)
     assert float(quality[0]) < 0.15 + float(clearance[0]) - 0.2 + 1e-6
     refined = refine_waypoints(plan, start, context, config, 60)
-    assert 0 < int(refined.steps) < 60
     assert float(path_clearance(start.agents[:, :2], refined.waypoints, obstacles)[0]) >= 0.2
     assert float(compiled.robustness(refined.waypoints)[0]) >= 0.15
-    # without the obstacle term the plan is robust enough as it is, and stays
+    # without the obstacle term the plan is as robust as a plan gets (0.5), and stays
     blind = dataclasses.replace(config, lambda_obstacle=0.0)
     kept = refine_waypoints(plan, start, context, blind, 60)
-    assert int(kept.steps) == 0
     np.testing.assert_array_equal(kept.waypoints, plan)
 
 
@@ -696,13 +705,11 @@ def test_refinement_brings_a_robust_plan_back_inside_the_workspace(spec):
     quality = plan_quality(compiled.robustness(plan), jnp.full(1, jnp.inf), overshoot, config)
     np.testing.assert_allclose(quality, [0.15 - 0.2], atol=1e-6)
     refined = refine_waypoints(plan, start, context, config, 60)
-    assert 0 < int(refined.steps) < 60
     assert float(plan_overshoot(refined.waypoints, context)[0]) == 0.0
     assert float(compiled.robustness(refined.waypoints)[0]) >= 0.15
-    # without the workspace term nothing moves it, and the plan stays as it is
+    # without the workspace term the plan is as robust as a plan gets (0.5), and stays
     blind = dataclasses.replace(config, lambda_workspace=0.0)
     kept = refine_waypoints(plan, start, context, blind, 60)
-    assert int(kept.steps) == 0
     np.testing.assert_array_equal(kept.waypoints, plan)
     # inside the edge (the area grown by 0.5 m) is inside; a region beyond it widens it
     inside = plan.at[0, 1].set(jnp.asarray([4.4, 4.45]))

@@ -10,13 +10,14 @@ def refine_option():
     not given: resolve it with refine_steps."""
     return typer.Option(
         None, "--refine", metavar="STEPS",
-        help="Learned planners: refine the network's plan by at most STEPS Adam steps on all "
+        help="Learned planners: refine the network's plan by STEPS Adam steps on all "
              "agents' waypoints jointly, on the planner's training loss without the "
-             "controller rollout, stopping once every agent's waypoints are robust by the "
-             "recipe's target; an agent keeps the network's waypoints unless refining raised "
-             "their exact robustness. Agents whose plans still fail the spec then restart "
-             "from the satisfied plan of the agent starting nearest them, for at most STEPS "
-             "more. planning_time_s includes it. Default 50; 0: off.")
+             "controller rollout; an agent keeps the network's waypoints unless refining "
+             "raised their exact robustness, and of the steps robust by the recipe's target "
+             "(waypoints outside the area grown by 0.5 m count against it) the shortest "
+             "path. Agents whose plans still fail the spec then restart from the satisfied "
+             "plan of the agent starting nearest them, for at most STEPS more. "
+             "planning_time_s includes it. Default 50; 0: off.")
 
 
 def team_option():

@@ -5,10 +5,11 @@ Refinement starts from its plan and descends the planner's own training loss (th
 mastl_cli.planning.losses with the checkpoint's weights) with respect to the waypoints
 themselves. The terms that roll out through the safe controller (achievability) are left
 out: each Adam step would cost a closed-loop rollout. Each agent keeps its best waypoints
-along the way by exact robustness, and the network's where refinement did not improve it;
-with obstacles, a path that comes nearer one than the obstacle clearance, and any plan with a
-waypoint outside the workspace, counts as robust only by up to the target less the shortfall
-(plan_quality).
+along the way by exact robustness up to the robustness target, beyond it the shortest path
+that stays that robust, and the network's plan where refinement did not improve its exact
+robustness (bench/notes/2026-12-24-refine-length.md). With obstacles, a path that comes
+nearer one than the obstacle clearance, and any plan with a waypoint outside the workspace,
+counts as robust only by up to the target less the shortfall (plan_quality).
 
 Descent cannot reorder an agent's visits: from a first guess that visits the regions in an
 order the spec rejects it stops on a saddle (bench/notes/2026-12-18-until-saddle.md). So an
@@ -48,6 +49,12 @@ class Refinement(NamedTuple):
     steps: Array  # the Adam steps taken (int32)
 
 
+def path_lengths(start_positions: Array, waypoints: Array) -> Array:
+    """[N]: the path each agent drives, from its start [N, 2] through its waypoints."""
+    path = jnp.concatenate([start_positions[:, None], waypoints], axis=1)
+    return jnp.sum(jnp.linalg.norm(jnp.diff(path, axis=1), axis=-1), axis=-1)
+
+
 def plan_quality(robustness: Array, clearance: Array, overshoot: Array, config) -> Array:
     """[N]: what refinement maximises per agent, from its plan's exact robustness [N], path
     clearance [N] (losses.path_clearance) and overshoot [N] (losses.plan_overshoot). A path
@@ -72,11 +79,15 @@ def refine_waypoints(waypoints: Array, start: EnvState, context: LossContext, co
     most `steps` Adam steps on planner_loss without the rollout terms, then, if some agent's
     plan still fails the spec while another's satisfies it, at most `steps` more from the
     restart described above (restart_plan); `config` holds the loss weights (a
-    PlannerTrainConfig). The first descent stops early once every agent's best waypoints are
-    robust by config.robustness_target (plan_quality; 0 without a target): the STL term's
-    hinge stops pushing there, and most plans of a trained planner get there in a few steps.
-    The restart stops once every agent's plan satisfies the spec (quality > 0): it is there
-    for the plans that fail, and the others have had their descent. Waypoints are not
+    PlannerTrainConfig). Per agent, each step's plan replaces the best so far if it is more
+    robust (plan_quality) while the best is short of config.robustness_target (0 without
+    one), and, once the best is that robust, if it stays robust by the target, is more robust
+    than the network's plan and is shorter (path_lengths): the STL term's hinge stops pushing
+    at the target, and the rest of the descent is the length and separation terms
+    straightening the path. So the first descent runs all its steps, and the plan returned is
+    the network's wherever no step was more robust than it. The restart stops once every
+    agent's plan satisfies the spec (quality > 0): it is there for the plans that fail, and
+    the others have had their descent. Waypoints are not
     clipped into the workspace: where a plan spreads its agents beyond it, clipping piles
     them on its edge (bench/notes/2026-12-17-refine-default.md). steps = 0 returns the
     waypoints unchanged."""
@@ -95,20 +106,25 @@ def refine_waypoints(waypoints: Array, start: EnvState, context: LossContext, co
                             path_clearance(start.agents[:, :2], plan, start.obstacles),
                             plan_overshoot(plan, context), config)
 
+    def length(plan):
+        return path_lengths(start.agents[:, :2], plan)
+
     def descend(plan, best, best_quality, limit, satisfied_is_enough):
         def unfinished(carry):
             done, _, _, _, best_quality = carry
             short = jnp.where(satisfied_is_enough, best_quality <= 0, best_quality < enough)
-            return (done < limit) & jnp.any(short)
+            return (done < limit) & (jnp.any(short) | ~satisfied_is_enough)
 
         def step(carry):
             done, plan, opt_state, best, best_quality = carry
             updates, opt_state = optimizer.update(jax.grad(loss)(plan), opt_state, plan)
             plan = optax.apply_updates(plan, updates)
             score = quality(plan)
-            better = score > best_quality
+            better = jnp.where(best_quality < enough, score > best_quality,
+                               (score >= enough) & (score > network_quality)
+                               & (length(plan) < length(best)))
             best = jnp.where(better[:, None, None], plan, best)
-            return done + 1, plan, opt_state, best, jnp.maximum(score, best_quality)
+            return done + 1, plan, opt_state, best, jnp.where(better, score, best_quality)
 
         done, _, _, best, best_quality = jax.lax.while_loop(
             unfinished, step, (jnp.zeros((), jnp.int32), plan, optimizer.init(plan), best,
@@ -116,6 +132,7 @@ def refine_waypoints(waypoints: Array, start: EnvState, context: LossContext, co
         return done, best, best_quality
 
     groups = agent_groups(context.spec, len(waypoints))
+    network_quality = quality(waypoints)
 
     def phase(index, carry):  # 0: from the network's plan; 1: the restart
         done, best, best_quality = carry
@@ -128,7 +145,7 @@ def refine_waypoints(waypoints: Array, start: EnvState, context: LossContext, co
 
     # a loop, not two calls, so that the descent is traced and compiled once
     done, best, _ = jax.lax.fori_loop(0, 2, phase, (jnp.zeros((), jnp.int32), waypoints,
-                                                     quality(waypoints)))
+                                                     network_quality))
     return Refinement(best, done)
 
 
@@ -162,4 +179,4 @@ def restart_plan(best: Array, best_quality: Array, start_positions: Array,
 
 
 __all__ = ["DEFAULT_REFINE_STEPS", "REFINE_LEARNING_RATE", "RESTART_SHIFT", "Refinement",
-           "agent_groups", "plan_quality", "refine_waypoints", "restart_plan"]
+           "agent_groups", "path_lengths", "plan_quality", "refine_waypoints", "restart_plan"]
