@@ -7,8 +7,9 @@
 For each spec (the five shipped ones, or each --spec file), N, learned planner and
 refinement (`mastl plan --refine STEPS`): one episode per seed (planning_episode, as `mastl
 plan --seed S`), the plan compiled once, then timed warm 20 times to block_until_ready
-(planning.timing.time_warm, the plan JSON's planning_time_s). The table gives the median over
-seeds of those means, in milliseconds.
+(planning.timing.time_warm, whose mean is the plan JSON's planning_time_s). The table gives
+the median over seeds of each seed's median call, in milliseconds: on this shared VM a few
+slow calls moved the means by a third (bench/notes/2026-12-24-refine-length.md).
 """
 
 from __future__ import annotations
@@ -62,9 +63,10 @@ def main() -> None:
                               else args.planner_root / name / env.name / planner)
                 plan, weights = load_learned_planner(spec, env, params, planner, checkpoint,
                                                      refine)
-                means = [time_warm(plan, weights, planning_episode(env, params, n, seed)).mean_s
-                         for seed in range(args.seeds)]
-                row.append(f"{1e3 * statistics.median(means):.2f}")
+                medians = [time_warm(plan, weights,
+                                     planning_episode(env, params, n, seed)).median_s
+                           for seed in range(args.seeds)]
+                row.append(f"{1e3 * statistics.median(medians):.2f}")
                 print(f"{name} N={n} {header[len(row) - 1]}: {row[-1]}", file=sys.stderr,
                       flush=True)
             rows.append(row)
