@@ -61,8 +61,8 @@ def plan_quality(robustness: Array, clearance: Array, overshoot: Array, config) 
     clear by config.obstacle_clearance whose waypoints stay inside scores its robustness; one
     nearer an obstacle, or with a waypoint outside, scores at most the robustness target (0
     without one) less the shortfall and the overshoot, so a plan is not kept for being robust
-    when its agent cannot drive it or it leaves the workspace, and refinement stops only once
-    every path is clear and inside too. Each part counts only with its term on
+    when its agent cannot drive it or it leaves the workspace, nor shortened past the point
+    where it would. Each part counts only with its term on
     (lambda_obstacle, lambda_workspace), the term that refinement moves it by."""
     deficit = jnp.zeros_like(robustness)
     if config.lambda_obstacle > 0:

@@ -264,6 +264,20 @@ def _region_robustness(region: s.Region, position, semantics: _Semantics):
     raise TypeError(f"not a region: {region!r}")
 
 
+def _boolean(formula: s.Formula, recurse: Callable, semantics: _Semantics):
+    """not, and, or, -> of their operands' values (recurse), at every time or at one."""
+    match formula:
+        case s.Not(operand=operand):
+            return -recurse(operand)
+        case s.And(operands=operands):
+            return semantics.min(jnp.stack([recurse(op) for op in operands]))
+        case s.Or(operands=operands):
+            return semantics.max(jnp.stack([recurse(op) for op in operands]))
+        case s.Implies(left=left, right=right):
+            return semantics.max(jnp.stack([-recurse(left), recurse(right)]))
+    raise TypeError(f"not a boolean operator: {formula!r}")
+
+
 def _trace(formula: s.Formula, position, semantics: _Semantics):
     """Robustness at every time step, [..., time]."""
     recurse = lambda f: _trace(f, position, semantics)
@@ -278,14 +292,8 @@ def _trace(formula: s.Formula, position, semantics: _Semantics):
             term = formula.margin
             return (term.coeff_x * position[..., 0] + term.coeff_y * position[..., 1]
                     + term.offset)
-        case s.Not(operand=operand):
-            return -recurse(operand)
-        case s.And(operands=operands):
-            return semantics.min(jnp.stack([recurse(op) for op in operands]))
-        case s.Or(operands=operands):
-            return semantics.max(jnp.stack([recurse(op) for op in operands]))
-        case s.Implies(left=left, right=right):
-            return semantics.max(jnp.stack([-recurse(left), recurse(right)]))
+        case s.Not() | s.And() | s.Or() | s.Implies():
+            return _boolean(formula, recurse, semantics)
         case s.Eventually(lower=lower, upper=upper, operand=operand):
             return semantics.window_max(recurse(operand), lower, upper)
         case s.Always(lower=lower, upper=upper, operand=operand):
@@ -306,14 +314,8 @@ def _at_start(formula: s.Formula, position, semantics: _Semantics):
     trace = lambda f: _trace(f, position, semantics)
     n = position.shape[-2]
     match formula:
-        case s.Not(operand=operand):
-            return -recurse(operand)
-        case s.And(operands=operands):
-            return semantics.min(jnp.stack([recurse(op) for op in operands]))
-        case s.Or(operands=operands):
-            return semantics.max(jnp.stack([recurse(op) for op in operands]))
-        case s.Implies(left=left, right=right):
-            return semantics.max(jnp.stack([-recurse(left), recurse(right)]))
+        case s.Not() | s.And() | s.Or() | s.Implies():
+            return _boolean(formula, recurse, semantics)
         case s.Eventually(lower=lower, upper=upper, operand=operand):
             return _window_at_start(semantics.max, trace(operand), lower, upper,
                                     -semantics.infinity)
