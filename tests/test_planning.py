@@ -23,6 +23,7 @@ from mastl_cli.planning.losses import (
     obstacle_term,
     parking,
     path_clearance,
+    path_lengths,
     path_points,
     plan_overshoot,
     planner_loss,
@@ -619,7 +620,7 @@ def _refinement_context(spec):
 
 
 def test_refinement_raises_robustness_keeps_the_better_plan_and_vmaps(spec):
-    from mastl_cli.planning.refine import path_lengths, refine_waypoints
+    from mastl_cli.planning.refine import refine_waypoints
 
     env, params, compiled, context = _refinement_context(spec)
     config = PlannerTrainConfig(lambda_sep=1.0, separation_distance=0.3, lambda_workspace=10.0,

@@ -368,13 +368,19 @@ def workspace_term(waypoints: Array, starts: EnvState, context: LossContext,
     return jnp.mean(squared_norm(beyond))
 
 
+def path_lengths(start_positions: Array, waypoints: Array) -> Array:
+    """[...]: the path each agent drives (m), from its start [..., 2] through its waypoints
+    [..., T+1, 2]."""
+    path = jnp.concatenate([start_positions[..., None, :], waypoints], axis=-2)
+    steps = jnp.diff(path, axis=-2)
+    # sqrt(x + eps): the norm's gradient is undefined at 0
+    return jnp.sum(jnp.sqrt(squared_norm(steps) + 1e-8), axis=-1)
+
+
 def length_term(waypoints: Array, starts: EnvState, context: LossContext, config) -> Array:
     """Mean over agents of the path an agent drives: from its start through every waypoint
     (m). Nothing else stops a plan from wandering between the places the spec asks for."""
-    path = jnp.concatenate([starts.agents[..., None, :2], waypoints], axis=-2)
-    steps = jnp.diff(path, axis=-2)
-    # sqrt(x + eps): the norm's gradient is undefined at 0
-    return jnp.mean(jnp.sum(jnp.sqrt(squared_norm(steps) + 1e-8), axis=-1))
+    return jnp.mean(path_lengths(starts.agents[..., :2], waypoints))
 
 
 def obstacle_term(waypoints: Array, starts: EnvState, context: LossContext,

@@ -33,6 +33,7 @@ from mastl_cli.planning.losses import (
     ROLLOUT_TERMS,
     LossContext,
     path_clearance,
+    path_lengths,
     plan_overshoot,
     planner_loss,
 )
@@ -47,12 +48,6 @@ REFINE_LEARNING_RATE = 0.1
 class Refinement(NamedTuple):
     waypoints: Array  # [N, T+1, 2]
     steps: Array  # the Adam steps taken (int32)
-
-
-def path_lengths(start_positions: Array, waypoints: Array) -> Array:
-    """[N]: the path each agent drives, from its start [N, 2] through its waypoints."""
-    path = jnp.concatenate([start_positions[:, None], waypoints], axis=1)
-    return jnp.sum(jnp.linalg.norm(jnp.diff(path, axis=1), axis=-1), axis=-1)
 
 
 def plan_quality(robustness: Array, clearance: Array, overshoot: Array, config) -> Array:
@@ -179,4 +174,4 @@ def restart_plan(best: Array, best_quality: Array, start_positions: Array,
 
 
 __all__ = ["DEFAULT_REFINE_STEPS", "REFINE_LEARNING_RATE", "RESTART_SHIFT", "Refinement",
-           "agent_groups", "path_lengths", "plan_quality", "refine_waypoints", "restart_plan"]
+           "agent_groups", "plan_quality", "refine_waypoints", "restart_plan"]
