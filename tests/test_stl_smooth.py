@@ -379,10 +379,11 @@ def test_jitted_gradients_equal_eager_ones_with_several_batch_axes(x64, operator
 
 @pytest.mark.parametrize("operator", OPERATORS)
 def test_robustness_at_start_equals_the_trace_at_zero(x64, formula_generator, operator):
-    """`robustness` computes t = 0 alone (until's recurrence along one window); it must give
-    the whole trace's value at t = 0, and the same gradient, in exact and smooth mode, on
-    random formulas (until with lower bounds, windows past the end, unbounded ones) and on
-    traces shorter and longer than their windows."""
+    """`robustness` computes t = 0 alone, and each operand only on the first times its parent
+    reads (until's recurrence along one window); it must give the whole trace's value at
+    t = 0, and the same gradient, in exact and smooth mode, on random formulas (until with
+    lower bounds, windows past the end, unbounded ones, operators nested under temporal ones)
+    and on traces shorter and longer than their windows."""
     gen = formula_generator(seed=606, lowers=LOWERS, widths=WIDTHS)
     rng = np.random.default_rng(607)
     header = ("plan length = 10, interval = 1\nregion A = box(center=(0, 1), size=2)\n"
@@ -391,7 +392,11 @@ def test_robustness_at_start_equals_the_trace_at_zero(x64, formula_generator, op
         "in(A) until[0, 3] in(B)",  # the window ends inside the trace
         "(not in(B)) until[0, 20] in(A) and eventually in(B)",  # ... past its end
         "x > 0 until[2, 4] (y < 1 or in(A))",
-        "not (in(A) until[1, 2] x > 1) or in(A) until in(B)")]
+        "not (in(A) until[1, 2] x > 1) or in(A) until in(B)",
+        # operators under temporal ones, evaluated on the first times their parent reads
+        "eventually[0, 2] (in(A) until[1, 3] in(B)) and always[1, 2] (x > 0 until[0, 200] y < 1)",
+        "always[0, 3] eventually[0, 35] in(A) or eventually[1, 2] always in(B)",
+        "eventually[0, 1] (in(A) until in(B)) and always[0, 2] eventually[2, 3] not in(A)")]
     texts += [gen.case().spec_text for _ in range(6)]
     compared = 0
     for index, text in enumerate(texts):

@@ -17,8 +17,9 @@ Costs: eventually, always and (exact) until are O(T) per operator with windowed 
 (van Herk / Gil-Werman blocks and associative scans), never a T x T mask, except that a
 window of at most SHORT_WINDOW steps reduces its shifted copies (O(T * width), faster at that
 size); smooth bounded until is O(T * (b - a)) by its recurrence. The robustness at t = 0
-(what planning reads) evaluates each temporal operator under the formula's boolean top at
-t = 0 alone: one reduction for eventually and always, O(b - a) for until.
+(what planning reads) evaluates each operator only at the first times its parent reads:
+under the formula's boolean top that is t = 0 alone (one reduction for eventually and
+always, O(b - a) for until), under eventually[a, b] the first b + 1 times, and so on down.
 """
 
 from __future__ import annotations
@@ -121,25 +122,28 @@ class _Semantics:
 
     def shift(self, signal, lower: int, fill):
         """signal[t + lower], filled beyond the end of the trace."""
-        n = signal.shape[-1]
-        if lower == 0:
-            return signal
-        pad = jnp.full(signal.shape[:-1] + (min(lower, n),), fill, signal.dtype)
-        return jnp.concatenate([signal[..., lower:], pad], axis=-1)[..., :n]
+        return _window(signal, lower, signal.shape[-1], fill)
 
-    def window_max(self, signal, lower: int, upper: int | None):
-        """max over [t + lower, t + upper] of signal, cut at the end; bottom if empty."""
+    def window_max(self, signal, lower: int, upper: int | None, length: int | None = None):
+        """max over [t + lower, t + upper] of signal, cut at the end; bottom if empty; at the
+        first `length` times t (default all)."""
         r = self.reduction
         n = signal.shape[-1]
-        shifted = self.shift(signal, lower, r.bottom)
+        length = n if length is None else length
+        if length == 1:  # one window: reduce it at once, whatever its width
+            window = signal[..., lower:None if upper is None else upper + 1]
+            if window.shape[-1] == 0:
+                return jnp.full(signal.shape[:-1] + (1,), r.bottom, signal.dtype)
+            return self.max(jnp.moveaxis(window, -1, 0))[..., None]
         if upper is None:
-            suffix = _scan_time(r.combine, r.lift(shifted), reverse=True)
-            return r.lower(suffix)
+            suffix = _scan_time(r.combine, r.lift(self.shift(signal, lower, r.bottom)),
+                                reverse=True)
+            return r.lower(suffix)[..., :length]
         width = upper - lower + 1
-        if width == 1:
-            return shifted
         if width <= SHORT_WINDOW:
-            return self.max(jnp.stack([self.shift(shifted, j, r.bottom) for j in range(width)]))
+            return self.max(jnp.stack([_window(signal, lower + j, length, r.bottom)
+                                       for j in range(width)]))
+        shifted = self.shift(signal, lower, r.bottom)
         blocks = -(-n // width) + 1
         padded = jnp.concatenate(
             [shifted, jnp.full(shifted.shape[:-1] + (blocks * width - n,), r.bottom,
@@ -157,10 +161,10 @@ class _Semantics:
         starts_block = (jnp.arange(n) % width) == 0
         both = r.combine(head, tail)
         merged = jax.tree.map(lambda one, two: jnp.where(starts_block, one, two), head, both)
-        return r.lower(merged)
+        return r.lower(merged)[..., :length]
 
-    def window_min(self, signal, lower: int, upper: int | None):
-        return -self.window_max(-signal, lower, upper)
+    def window_min(self, signal, lower: int, upper: int | None, length: int | None = None):
+        return -self.window_max(-signal, lower, upper, length)
 
     def until(self, left, right, lower: int, upper: int | None):
         # phi U[a,b] psi (t) = min(always[0, a-1] phi (t), (phi U[0, b-a] psi)(t + a))
@@ -278,75 +282,72 @@ def _boolean(formula: s.Formula, recurse: Callable, semantics: _Semantics):
     raise TypeError(f"not a boolean operator: {formula!r}")
 
 
-def _trace(formula: s.Formula, position, semantics: _Semantics):
-    """Robustness at every time step, [..., time]."""
-    recurse = lambda f: _trace(f, position, semantics)
+def _prefix(formula: s.Formula, position, semantics: _Semantics, length: int):
+    """Robustness at times 0 .. length - 1, [..., length]: the same values as the whole
+    trace's first `length`, computing each operand only as far as its parent's windows reach
+    from there (eventually[a, b] at times below m needs its operand below m + b). Planning reads
+    t = 0 alone, and a spec's operators under a short-window parent then run on a few times
+    instead of the whole trace."""
+    recurse = lambda f, m=length: _prefix(f, position, semantics, m)
+    n = position.shape[-2]
+    reach = lambda upper: n if upper is None else min(n, length + upper)
     match formula:
         case s.Constant(value=value):
-            return jnp.full(position.shape[:-1],
+            return jnp.full(position.shape[:-2] + (length,),
                             semantics.infinity if value else -semantics.infinity,
                             position.dtype)
         case s.InRegion(region=region):
-            return _region_robustness(region, position, semantics)
+            return _region_robustness(region, position[..., :length, :], semantics)
         case s.Comparison():
             term = formula.margin
-            return (term.coeff_x * position[..., 0] + term.coeff_y * position[..., 1]
-                    + term.offset)
+            head = position[..., :length, :]
+            return term.coeff_x * head[..., 0] + term.coeff_y * head[..., 1] + term.offset
         case s.Not() | s.And() | s.Or() | s.Implies():
             return _boolean(formula, recurse, semantics)
         case s.Eventually(lower=lower, upper=upper, operand=operand):
-            return semantics.window_max(recurse(operand), lower, upper)
+            return semantics.window_max(recurse(operand, reach(upper)), lower, upper, length)
         case s.Always(lower=lower, upper=upper, operand=operand):
-            return semantics.window_min(recurse(operand), lower, upper)
+            return semantics.window_min(recurse(operand, reach(upper)), lower, upper, length)
         case s.Until(lower=lower, upper=upper, left=left, right=right):
-            return semantics.until(recurse(left), recurse(right), lower, upper)
+            phi, psi = recurse(left, reach(upper)), recurse(right, reach(upper))
+            if (length < n and upper is not None
+                    and min(upper, n - 1) - lower < UNROLLED_UNTIL):
+                return _until_unrolled(phi, psi, lower, upper, length, n, semantics)
+            return semantics.until(phi, psi, lower, upper)[..., :length]
     raise TypeError(f"not a formula: {formula!r}")
 
 
-def _at_start(formula: s.Formula, position, semantics: _Semantics):
-    """Robustness at t = 0 only, [...]: the same values as _trace(...)[..., 0], computing each
-    temporal operator at time 0 alone where its parents read nothing else. Boolean operators
-    pass t = 0 down; a temporal operator needs its operands' whole traces, but only one window
-    of them: eventually and always reduce it once, and until runs its recurrence back along
-    that window alone, on [batch] vectors (the trace's recurrence widens every step of every
-    time, which took most of refinement's time on a spec whose until spans the plan)."""
-    recurse = lambda f: _at_start(f, position, semantics)
-    trace = lambda f: _trace(f, position, semantics)
-    n = position.shape[-2]
-    match formula:
-        case s.Not() | s.And() | s.Or() | s.Implies():
-            return _boolean(formula, recurse, semantics)
-        case s.Eventually(lower=lower, upper=upper, operand=operand):
-            return _window_at_start(semantics.max, trace(operand), lower, upper,
-                                    -semantics.infinity)
-        case s.Always(lower=lower, upper=upper, operand=operand):
-            return _window_at_start(semantics.min, trace(operand), lower, upper,
-                                    semantics.infinity)
-        case s.Until(lower=lower, upper=upper, left=left, right=right) if (
-                lower < n and min(n - 1 if upper is None else upper, n - 1) - lower
-                < UNROLLED_UNTIL):
-            phi, psi = trace(left), trace(right)
-            # the trace's recurrence from its end: past the trace, -inf; at the window's end
-            # (when the trace reaches it), psi alone
-            if upper is not None and upper <= n - 1:
-                later, first = psi[..., upper], upper - 1
-            else:
-                later, first = jnp.full(phi.shape[:-1], -semantics.infinity, phi.dtype), n - 1
-            for t in range(first, lower - 1, -1):
-                later = semantics.max_pair(psi[..., t], semantics.min_pair(phi[..., t], later))
-            if lower == 0:
-                return later
-            held = _window_at_start(semantics.min, phi, 0, lower - 1, semantics.infinity)
-            return semantics.min_pair(held, later)
-    return trace(formula)[..., 0]
+def _until_unrolled(phi, psi, lower: int, upper: int, length: int, n: int,
+                    semantics: _Semantics):
+    """phi until[lower, upper] psi at times 0 .. length - 1 (length < n, the trace's length),
+    from phi and psi on their first min(n, length + upper) times: the trace's recurrence
+    (_Semantics.until_from_now) run back along the window for every t at once, each step on
+    [..., length] slices. The trace's recurrence widens the window at every time, which took
+    most of refinement's time on a spec whose until spans the plan; this one does only the
+    window's steps. Past the end of the trace the until is -inf, as the trace's shift fills."""
+    times = jnp.arange(length)
+    bottom = -semantics.infinity
+    at = lambda signal, k: _window(signal, k, length, bottom)
+    if upper < n:  # the window's end: psi alone, where the trace reaches it
+        later, first = jnp.where(times + upper < n, at(psi, upper), bottom), upper - 1
+    else:
+        later, first = jnp.full(phi.shape[:-1] + (length,), bottom, phi.dtype), n - 1
+    for k in range(first, lower - 1, -1):
+        step = semantics.max_pair(at(psi, k), semantics.min_pair(at(phi, k), later))
+        later = jnp.where(times + k < n, step, bottom)
+    if lower == 0:
+        return later
+    return semantics.min_pair(semantics.window_min(phi, 0, lower - 1, length), later)
 
 
-def _window_at_start(reduce, signal, lower: int, upper: int | None, empty):
-    """reduce over signal[..., lower .. upper] (cut at the end of the trace); empty if none."""
-    window = signal[..., lower:None if upper is None else upper + 1]
-    if window.shape[-1] == 0:
-        return jnp.full(signal.shape[:-1], empty, signal.dtype)
-    return reduce(jnp.moveaxis(window, -1, 0))
+def _window(signal, start: int, length: int, fill):
+    """signal[..., start : start + length], filled beyond its end."""
+    part = signal[..., start:start + length]
+    missing = length - part.shape[-1]
+    if missing == 0:
+        return part
+    return jnp.concatenate([part, jnp.full(part.shape[:-1] + (missing,), fill, signal.dtype)],
+                           axis=-1)
 
 
 def _semantics(temperature, operator: str, dtype) -> _Semantics:
@@ -373,13 +374,14 @@ class CompiledSpec:
 
     def trace(self, trajectory, temperature=None, operator: SmoothOperator = "logsumexp"):
         """Robustness at every time step: [..., time]."""
-        return self._evaluate(_trace, trajectory, temperature, operator)
+        return self._evaluate(lambda formula, position, semantics: _prefix(
+            formula, position, semantics, position.shape[-2]), trajectory, temperature, operator)
 
     def robustness(self, trajectory, temperature=None,
                    operator: SmoothOperator = "logsumexp"):
         """Robustness at t = 0: [...]; the same values as trace(...)[..., 0]."""
-        return self._evaluate(lambda *args: _at_start(*args)[..., None], trajectory,
-                              temperature, operator)[..., 0]
+        return self._evaluate(lambda *args: _prefix(*args, 1), trajectory, temperature,
+                              operator)[..., 0]
 
     def _evaluate(self, evaluate, trajectory, temperature, operator):
         position = jnp.asarray(trajectory)
