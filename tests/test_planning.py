@@ -666,6 +666,35 @@ def test_refinement_raises_robustness_keeps_the_better_plan_and_vmaps(spec):
     assert after < before - 2.5, (before, after)
 
 
+def test_refinement_keeps_paths_apart_between_their_waypoints(spec, monkeypatch):
+    """Two plans that swap places between waypoints 1 and 2: their waypoints are more than
+    the separation distance apart at every plan time, but both pass (1, 1) at time 1.5. The checkpoint's separation
+    (waypoints only) does not see it; the loss refinement descends does, and refining with
+    it is refining with that separation asked for."""
+    from mastl_cli.planning import refine
+
+    env, params, compiled, context = _refinement_context(spec)
+    config = PlannerTrainConfig(lambda_sep=1.0, separation_distance=0.3, lambda_workspace=10.0,
+                                lambda_length=0.01, robustness_target=0.15)
+    assert config.separation_samples == 0
+    start = jax.tree.map(lambda a: a[0], planning_episodes(env, params, 2, [0]))
+    start = start._replace(agents=start.agents.at[:, :2].set(jnp.asarray([[0.4, -0.2],
+                                                                          [-0.2, 0.4]])))
+    plan = jnp.asarray([[[0.45, 0], [0.3, 1.7], [1.7, 0.3], [2.2, 2], [2.2, 2]],
+                        [[0, 0.45], [1.7, 0.3], [0.3, 1.7], [1.8, 2.2], [1.8, 2.2]]],
+                       jnp.float32)
+    batch = (plan[None], jax.tree.map(lambda a: a[None], start), context)
+    assert float(separation_term(*batch, config)) == 0.0
+    assert float(separation_term(*batch, refine.refinement_config(config))) > 0.0
+    refined = refine.refine_waypoints(plan, start, context, config, 20).waypoints
+    asked = dataclasses.replace(config, separation_samples=refine.REFINE_SEPARATION_SAMPLES)
+    np.testing.assert_array_equal(
+        refined, refine.refine_waypoints(plan, start, context, asked, 20).waypoints)
+    monkeypatch.setattr(refine, "REFINE_SEPARATION_SAMPLES", 0)
+    assert not np.array_equal(
+        refined, refine.refine_waypoints(plan, start, context, config, 20).waypoints)
+
+
 def test_refinement_moves_a_robust_plan_off_an_obstacle_across_its_path(spec):
     from mastl_cli.planning.refine import plan_quality, refine_waypoints
 

@@ -9,7 +9,8 @@ along the way by exact robustness up to the robustness target, beyond it the sho
 that stays that robust, and the network's plan where refinement did not improve its exact
 robustness (bench/notes/2026-12-24-refine-length.md). With obstacles, a path that comes
 nearer one than the obstacle clearance, and any plan with a waypoint outside the workspace,
-counts as robust only by up to the target less the shortfall (plan_quality).
+counts as robust only by up to the target less the shortfall (plan_quality). The separation
+term compares the paths between the waypoints too (REFINE_SEPARATION_SAMPLES).
 
 Descent cannot reorder an agent's visits: from a first guess that visits the regions in an
 order the spec rejects it stops on a saddle (bench/notes/2026-12-18-until-saddle.md). So an
@@ -21,6 +22,7 @@ the separation term can pull the copies apart, and the team descends once more.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import NamedTuple
 
 import jax
@@ -43,6 +45,13 @@ DEFAULT_REFINE_STEPS = 50  # `mastl plan` and `mastl eval` for the learned plann
 # m per step at most, about; 0.05 and 0.2 measured against it on 13 specs
 # (bench/notes/2026-12-17-ce-and-refine-rate.md)
 REFINE_LEARNING_RATE = 0.1
+# Refinement runs all its steps and straightens the paths, and without the rollout terms
+# nothing but the separation tells it that straight paths between the same regions converge:
+# so it compares the paths at this many points per segment (losses.separation_term), not
+# the waypoints alone, whatever the checkpoint trained with. On the 30-seed DubinsCar table
+# that is +2.2 points of success, +6-7 at N = 32 on seq and signal, at the same path lengths
+# (bench/notes/2026-12-24-refine-path-separation.md).
+REFINE_SEPARATION_SAMPLES = 2
 
 
 class Refinement(NamedTuple):
@@ -68,6 +77,13 @@ def plan_quality(robustness: Array, clearance: Array, overshoot: Array, config) 
     return jnp.where(deficit > 0, capped, robustness)
 
 
+def refinement_config(config):
+    """The loss weights refinement descends: the checkpoint's (a PlannerTrainConfig), with
+    the separation compared at REFINE_SEPARATION_SAMPLES points per path segment at least."""
+    return dataclasses.replace(config, separation_samples=max(config.separation_samples,
+                                                              REFINE_SEPARATION_SAMPLES))
+
+
 def refine_waypoints(waypoints: Array, start: EnvState, context: LossContext, config,
                      steps: int, learning_rate: float = REFINE_LEARNING_RATE) -> Refinement:
     """The refined waypoints [N, T+1, 2] of one episode (`start` its state at t = 0) after at
@@ -91,9 +107,10 @@ def refine_waypoints(waypoints: Array, start: EnvState, context: LossContext, co
     optimizer = optax.adam(learning_rate)
     batch_start = jax.tree.map(lambda a: a[None], start)
     enough = config.robustness_target or 0.0
+    loss_config = refinement_config(config)
 
     def loss(plan):
-        return planner_loss(plan[None], batch_start, context, config,
+        return planner_loss(plan[None], batch_start, context, loss_config,
                             leave_out=ROLLOUT_TERMS).total
 
     def quality(plan):
@@ -173,5 +190,7 @@ def restart_plan(best: Array, best_quality: Array, start_positions: Array,
     return jnp.where(restarts[:, None, None], copies, best), jnp.any(restarts)
 
 
-__all__ = ["DEFAULT_REFINE_STEPS", "REFINE_LEARNING_RATE", "RESTART_SHIFT", "Refinement",
-           "agent_groups", "plan_quality", "refine_waypoints", "restart_plan"]
+__all__ = ["DEFAULT_REFINE_STEPS", "REFINE_LEARNING_RATE", "REFINE_SEPARATION_SAMPLES",
+           "RESTART_SHIFT", "Refinement",
+           "agent_groups", "plan_quality", "refine_waypoints", "refinement_config",
+           "restart_plan"]
