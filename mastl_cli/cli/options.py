@@ -12,7 +12,7 @@ def refine_option():
         None, "--refine", metavar="STEPS",
         help="Learned planners: refine the network's plan by STEPS Adam steps on all "
              "agents' waypoints jointly, on the planner's training loss without the "
-             "controller rollout; an agent keeps the network's waypoints unless refining "
+             "controller rollout (its separation also between waypoints); an agent keeps the network's waypoints unless refining "
              "raised their exact robustness, and of the steps robust by the recipe's target "
              "(waypoints outside the area grown by 0.5 m count against it) the shortest "
              "path. Agents whose plans still fail the spec then restart from the satisfied "
