@@ -668,9 +668,9 @@ def test_refinement_raises_robustness_keeps_the_better_plan_and_vmaps(spec):
 
 def test_refinement_keeps_paths_apart_between_their_waypoints(spec, monkeypatch):
     """Two plans that swap places between waypoints 1 and 2: their waypoints are more than
-    the separation distance apart at every plan time, but both pass (1, 1) at time 1.5. The checkpoint's separation
-    (waypoints only) does not see it; the loss refinement descends does, and refining with
-    it is refining with that separation asked for."""
+    the separation distance apart at every plan time, but both pass (1, 1) at time 1.5. The
+    checkpoint's separation (waypoints only) does not see it; the loss refinement descends
+    does, and refining with it is refining with that separation asked for."""
     from mastl_cli.planning import refine
 
     env, params, compiled, context = _refinement_context(spec)

@@ -12,12 +12,12 @@ def refine_option():
         None, "--refine", metavar="STEPS",
         help="Learned planners: refine the network's plan by STEPS Adam steps on all "
              "agents' waypoints jointly, on the planner's training loss without the "
-             "controller rollout (its separation also between waypoints); an agent keeps the network's waypoints unless refining "
-             "raised their exact robustness, and of the steps robust by the recipe's target "
-             "(waypoints outside the area grown by 0.5 m count against it) the shortest "
-             "path. Agents whose plans still fail the spec then restart from the satisfied "
-             "plan of the agent starting nearest them, for at most STEPS more. "
-             "planning_time_s includes it. Default 50; 0: off.")
+             "controller rollout (its separation also between waypoints); an agent keeps "
+             "the network's waypoints unless refining raised their exact robustness, and "
+             "of the steps robust by the recipe's target (waypoints outside the area grown "
+             "by 0.5 m count against it) the shortest path. Agents whose plans still fail "
+             "the spec then restart from the satisfied plan of the agent starting nearest "
+             "them, for at most STEPS more. planning_time_s includes it. Default 50; 0: off.")
 
 
 def team_option():
