@@ -30,6 +30,9 @@ SPECS = PAPER_SPEC_PATHS
 # is the best possible long before, which is all these tests need (all five specs reach the
 # best rho, 0.5, within 1 s from both starts on an idle core; 1.5 s leaves room for a busy CI)
 QUICK = MilpConfig(time_limit_s=1.5)
+# for tests that assert optimality: HiGHS returns once it has proved it (well within 1.5 s on
+# an idle CPU), but the seq solves ran past 1.5 s with the CPU shared with evaluations
+PATIENT = MilpConfig(time_limit_s=10.0)
 TOLERANCE = 1e-6
 
 
@@ -398,13 +401,13 @@ def test_rho_is_the_exact_robustness_on_random_formulas(x64):
 def test_plan_milp_solves_each_agent_from_its_own_start(x64):
     spec = load_spec(SPEC_DIR / "seq.stl")
     starts = np.array([[0.5, 3.5], [3.5, 0.5], [2.0, 2.0]])
-    plan = plan_milp(spec, starts, QUICK)
+    plan = plan_milp(spec, starts, PATIENT)
     assert plan.waypoints.shape == (3, 16, 2)
     assert plan.status == ("optimal",) * 3
     assert len(plan.solve_times_s) == 3
     assert plan.planning_time_s == pytest.approx(sum(plan.solve_times_s))
     for start, waypoints, rho in zip(starts, plan.waypoints, plan.rho):
-        solo = solve_agent(spec, start, QUICK)
+        solo = solve_agent(spec, start, PATIENT)
         np.testing.assert_allclose(waypoints, solo.waypoints, atol=1e-9)
         assert rho == pytest.approx(exact_robustness(spec, waypoints), abs=TOLERANCE)
     assert not np.allclose(plan.waypoints[0], plan.waypoints[1])
