@@ -140,6 +140,8 @@ class _Semantics:
                                 reverse=True)
             return r.lower(suffix)[..., :length]
         width = upper - lower + 1
+        if width == 1:
+            return _window(signal, lower, length, r.bottom)
         if width <= SHORT_WINDOW:
             return self.max(jnp.stack([_window(signal, lower + j, length, r.bottom)
                                        for j in range(width)]))
@@ -310,16 +312,18 @@ def _prefix(formula: s.Formula, position, semantics: _Semantics, length: int):
             return semantics.window_min(recurse(operand, reach(upper)), lower, upper, length)
         case s.Until(lower=lower, upper=upper, left=left, right=right):
             phi, psi = recurse(left, reach(upper)), recurse(right, reach(upper))
-            if (length < n and upper is not None
-                    and min(upper, n - 1) - lower < UNROLLED_UNTIL):
-                return _until_unrolled(phi, psi, lower, upper, length, n, semantics)
+            last = n - 1 if upper is None else min(upper, n - 1)  # beyond: past the trace
+            if length < n and last - lower < UNROLLED_UNTIL:
+                return _until_unrolled(phi, psi, lower, n if upper is None else upper,
+                                       length, n, semantics)
             return semantics.until(phi, psi, lower, upper)[..., :length]
     raise TypeError(f"not a formula: {formula!r}")
 
 
 def _until_unrolled(phi, psi, lower: int, upper: int, length: int, n: int,
                     semantics: _Semantics):
-    """phi until[lower, upper] psi at times 0 .. length - 1 (length < n, the trace's length),
+    """phi until[lower, upper] psi at times 0 .. length - 1 (length < n, the trace's length;
+    upper >= n: to the end of the trace),
     from phi and psi on their first min(n, length + upper) times: the trace's recurrence
     (_Semantics.until_from_now) run back along the window for every t at once, each step on
     [..., length] slices. The trace's recurrence widens the window at every time, which took
