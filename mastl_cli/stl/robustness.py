@@ -332,13 +332,16 @@ def _until_unrolled(phi, psi, lower: int, upper: int, length: int, n: int,
     times = jnp.arange(length)
     bottom = -semantics.infinity
     at = lambda signal, k: _window(signal, k, length, bottom)
+
+    def inside(k, value):  # -inf where t + k is past the trace; no mask where none is
+        return value if length + k <= n else jnp.where(times + k < n, value, bottom)
+
     if upper < n:  # the window's end: psi alone, where the trace reaches it
-        later, first = jnp.where(times + upper < n, at(psi, upper), bottom), upper - 1
+        later, first = inside(upper, at(psi, upper)), upper - 1
     else:
         later, first = jnp.full(phi.shape[:-1] + (length,), bottom, phi.dtype), n - 1
     for k in range(first, lower - 1, -1):
-        step = semantics.max_pair(at(psi, k), semantics.min_pair(at(phi, k), later))
-        later = jnp.where(times + k < n, step, bottom)
+        later = inside(k, semantics.max_pair(at(psi, k), semantics.min_pair(at(phi, k), later)))
     if lower == 0:
         return later
     return semantics.min_pair(semantics.window_min(phi, 0, lower - 1, length), later)
