@@ -20,7 +20,7 @@ import pytest
 
 from mastl_cli.dsl import parse_spec
 from mastl_cli.stl import BIG, compile_spec, smooth_error_bound
-from tests.conftest import PAPER_SPEC_PATHS
+from tests.conftest import PAPER_SPEC_PATHS, SUITE_XLA_FLAGS
 
 SPECS = PAPER_SPEC_PATHS
 OPERATORS = ("logsumexp", "softmax")
@@ -359,8 +359,8 @@ def test_jitted_gradients_equal_eager_ones_with_several_batch_axes(x64, operator
     softmax's jitted gradients come from a process with it on, as `mastl train` runs. (Since
     the windows are computed in blocks, the gradients agree here with the fold removed too.)"""
     if operator == "softmax":
-        flags = os.environ.get("XLA_FLAGS", "").replace("--xla_backend_optimization_level=0",
-                                                        "").strip()
+        flags = " ".join(flag for flag in os.environ.get("XLA_FLAGS", "").split()
+                         if flag not in SUITE_XLA_FLAGS)
         out = tmp_path / "jitted.npz"
         script = ("import jax, numpy as np; jax.config.update('jax_enable_x64', True)\n"
                   "from tests.test_stl_smooth import batch_axes_gradients\n"
