@@ -14,15 +14,10 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-# Most of the suite's time on two cores is XLA compiling small programs that then run for
-# milliseconds: LLVM's optimisation passes cost more than they save here (the suite ran 11:10
-# cold with them, the tiny models' training 70 s against 41 s). HLO-level rewrites still run,
-# so the programs compute what they compute in use. XLA's newer fusion emitters (MLIR) take
-# about twice as long to compile as its classic elemental emitters (2026-12-24: the at-start
-# STL test's 13 programs 15.5 s against 7.1 s), so the suite uses the classic ones. Set before
-# jax starts its backend; the environment carries them into the workers and the subprocesses
-# the tests start.
-SUITE_XLA_FLAGS = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
+from tests.xla_flags import SUITE_XLA_FLAGS
+
+# Set before jax starts its backend; the environment carries them into the workers and the
+# subprocesses the tests start.
 os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""), *SUITE_XLA_FLAGS]).strip()
 
 import jax

@@ -20,7 +20,8 @@ import pytest
 
 from mastl_cli.dsl import parse_spec
 from mastl_cli.stl import BIG, compile_spec, smooth_error_bound
-from tests.conftest import PAPER_SPEC_PATHS, SUITE_XLA_FLAGS
+from tests.conftest import PAPER_SPEC_PATHS
+from tests.xla_flags import SUITE_XLA_FLAGS
 
 SPECS = PAPER_SPEC_PATHS
 OPERATORS = ("logsumexp", "softmax")
