@@ -117,14 +117,33 @@ def test_yielding_finished_agents_are_the_default_and_resume_refuses_another_set
     rows = read_episodes(out / "episodes.csv")
     # and the learned controller filtered by its CBF
     assert [(r.finished_agents, r.controller) for r in rows] == [("yield", "gcbf+qp")]
+    assert [r.detour for r in rows] == ["obstacles"]  # si's default: round obstacles only
     before = (out / "episodes.csv").read_text()
     for other in ([*gcbf, "--finished-agents", "stop"],
-                  ["--controller", "nominal", "--finished-agents", "yield"]):
+                  ["--controller", "nominal", "--finished-agents", "yield"],
+                  [*gcbf, "--no-detour"]):
         result = invoke(*base, *other, "--out", out, "--resume")
         assert result.exit_code == 2, result.output
         assert "holds episodes run with" in result.stderr
         assert "choose another --out" in result.stderr
         assert (out / "episodes.csv").read_text() == before
+    # the same detour, asked for by name, resumes (it had been refused whenever not the default)
+    detoured = root / "detoured"
+    assert invoke(*base, *gcbf, "--detour", "--detour-agents", "--out", detoured).exit_code == 0
+    result = invoke(*base, "--seeds", "2", *gcbf, "--detour", "--detour-agents", "--out",
+                    detoured, "--resume")  # the last --seeds counts
+    assert result.exit_code == 0, result.output
+    assert [(r.seed, r.detour) for r in read_episodes(detoured / "episodes.csv")] == [
+        (0, "obstacles+agents"), (1, "obstacles+agents")]
+    # a file from before the detour column cannot say what its episodes detoured round
+    old = root / "old"
+    old.mkdir()
+    lines = before.splitlines()
+    (old / "episodes.csv").write_text("\n".join(
+        [lines[0].removesuffix(",detour")] + [line.rsplit(",", 1)[0] for line in lines[1:]])
+        + "\n")
+    result = invoke(*base, *gcbf, "--out", old, "--resume")
+    assert result.exit_code == 2 and "before mastl recorded the detour" in result.stderr
     result = invoke(*base, *gcbf, "--finished-agents", "sideways", "--out", root / "bad")
     assert result.exit_code == 2 and "yield, stop" in result.stderr
     assert not (root / "bad").exists()

@@ -109,7 +109,7 @@ def test_actions_stay_in_the_limits_under_jit_and_vmap(name):
 
 
 def test_get_controller_builds_a_hashable_cbf_qp_without_weights():
-    controller, weights = get_controller("cbf-qp", get_env("di"))
+    controller, weights = get_controller("cbf-qp", get_env("di"), detour=False)
     assert isinstance(controller, CbfQpController) and weights is None
     assert hash(controller) == hash(CbfQpController(get_env("di")))
 

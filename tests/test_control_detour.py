@@ -160,16 +160,16 @@ def test_cbf_qp_stalls_before_a_wall_and_detours_around_it(env_name):
     assert np.linalg.norm(arrived - [1.6, 1.0]) < 0.1
 
 
-def test_resolve_controller_wraps_the_safe_kinds_only_and_by_default_car_and_si():
+def test_resolve_controller_wraps_the_safe_kinds_only_and_by_default():
     env = get_env("di")
-    detoured, _ = get_controller("cbf-qp", env, detour=True)
+    detoured, _ = get_controller("cbf-qp", env)
     assert isinstance(detoured, Detouring) and detoured.name == "cbf-qp"
-    plain, _ = get_controller("cbf-qp", env)
+    plain, _ = get_controller("cbf-qp", env, detour=False)
     assert isinstance(plain, CbfQpController)
-    assert isinstance(get_controller("cbf-qp", get_env("dubins"))[0], Detouring)
-    assert isinstance(get_controller("cbf-qp", get_env("si"))[0], Detouring)
-    assert isinstance(get_controller("cbf-qp", get_env("si"), detour=False)[0],
-                      CbfQpController)
+    for name in ("dubins", "si"):
+        assert isinstance(get_controller("cbf-qp", get_env(name))[0], Detouring)
+        assert isinstance(get_controller("cbf-qp", get_env(name), detour=False)[0],
+                          CbfQpController)
     nominal, _, kind = resolve_controller("nominal", env, detour=True)
     assert isinstance(nominal, NominalController) and kind == "nominal"
     assert hash(Detouring(plain)) == hash(Detouring(CbfQpController(env)))
@@ -188,8 +188,8 @@ def test_learned_kinds_detour_round_agents_by_default_and_others_when_asked(tmp_
     learned = _with_detour(GcbfController(car), car, None)
     assert learned.config.agent_clearance == AGENT_CLEARANCE
     assert _with_detour(GcbfController(car), car, None, False).config.agent_clearance is None
-    assert isinstance(_with_detour(GcbfController(get_env("di")), get_env("di"), None),
-                      GcbfController)  # no detour by default, so no agents either
+    assert isinstance(_with_detour(GcbfController(get_env("di")), get_env("di"), False),
+                      GcbfController)  # no detour, so no agents either
     single = get_env("si")  # its GCBF+ stalls at obstacles: it detours, round them only
     detoured = _with_detour(GcbfController(single), single, None)
     assert isinstance(detoured, Detouring) and detoured.config.agent_clearance is None
@@ -199,23 +199,24 @@ def test_learned_kinds_detour_round_agents_by_default_and_others_when_asked(tmp_
         get_controller("cbf-qp", car, detour=False, detour_agents=True)
 
 
-def test_detour_text_names_only_what_differs_from_the_defaults():
-    from mastl_cli.control import detour_text
+def test_detour_words_say_what_a_run_detours_round_whatever_the_defaults():
+    from mastl_cli.control import detour_words
     from mastl_cli.io.eval_csv import run_settings
 
-    car, di = get_env("dubins"), get_env("di")
-    assert detour_text(car, "gcbf+qp", None, None) == ""
-    assert detour_text(car, "gcbf+qp", True, True) == ""  # the car's defaults, spelled out
-    assert detour_text(car, "gcbf+qp", False, None) == "detour=off"  # no detour, no agents
-    assert detour_text(car, "cbf-qp", None, True) == "detour_agents=on"
-    assert detour_text(di, "gcbf+qp", True, None) == "detour=on"  # agents come with it
-    assert detour_text(di, "gcbf+qp", True, False) == "detour=on detour_agents=off"
-    single = get_env("si")
-    assert detour_text(single, "gcbf+qp", None, False) == ""  # round obstacles only
-    assert detour_text(single, "gcbf+qp", None, True) == "detour_agents=on"
+    car, di, single = get_env("dubins"), get_env("di"), get_env("si")
+    for env in (car, di):
+        assert detour_words(env, "gcbf+qp", None, None) == "obstacles+agents"
+        assert detour_words(env, "gcbf+qp", True, True) == "obstacles+agents"
+        assert detour_words(env, "gcbf+qp", False, None) == "off"  # no detour, no agents
+        assert detour_words(env, "gcbf+qp", None, False) == "obstacles"
+        assert detour_words(env, "cbf-qp", None, None) == "obstacles"  # agents: learned only
+        assert detour_words(env, "cbf-qp", None, True) == "obstacles+agents"
+    assert detour_words(single, "gcbf+qp", None, None) == "obstacles"  # round obstacles only
+    assert detour_words(single, "gcbf+qp", None, True) == "obstacles+agents"
+    assert detour_words(car, "nominal", None, None) == "off"  # never detoured
     # eval's resume check compares these words, so a detoured run is not resumed as a plain one
-    assert run_settings(8, "gcbf+qp", "yield", 50, "", "detour=on") != run_settings(
-        8, "gcbf+qp", "yield", 50)
+    assert run_settings(8, "gcbf+qp", "yield", 50, "", "obstacles") != run_settings(
+        8, "gcbf+qp", "yield", 50, "", "off")
 
 
 @pytest.mark.slow

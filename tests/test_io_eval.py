@@ -297,12 +297,13 @@ def test_episodes_round_trip_exactly(tmp_path):
     assert read_episodes(tmp_path / "episodes.csv") == rows
     lines = (tmp_path / "episodes.csv").read_text().splitlines()
     assert lines[0] == ",".join(EPISODE_COLUMNS)
-    assert lines[2] == "seq,dubins,8,1,gnn-ode,0.30000000000000004,0.875,1.0,0.0,,0,gcbf+,stop,,,,0"
+    assert lines[2] == (
+        "seq,dubins,8,1,gnn-ode,0.30000000000000004,0.875,1.0,0.0,,0,gcbf+,stop,,,,0,")
     measured = episode(seed=3, plan_satisfied_rate=0.75, plan_length_m=12.5, outside_rate=0.0)
     write_episodes(tmp_path / "measured.csv", [measured])
     assert read_episodes(tmp_path / "measured.csv") == [measured]
     assert (tmp_path / "measured.csv").read_text().splitlines()[1].endswith(
-        ",stop,0.75,12.5,0.0,0")
+        ",stop,0.75,12.5,0.0,0,")
     refined = episode(seed=4, refine=50)
     write_episodes(tmp_path / "refined.csv", [refined])
     assert read_episodes(tmp_path / "refined.csv") == [refined]
@@ -355,17 +356,18 @@ def test_done_keys():
         ("seq", "dubins", 8, "gnn-ode", 3), ("seq", "dubins", 8, "milp", 0)}
 
 
-GOOD_ROW = "seq,dubins,8,0,gnn-ode,0.5,1.0,1.0,1.0,1069.5,0,gcbf+,yield,1.0,14.25,0.0,0"
+GOOD_ROW = ("seq,dubins,8,0,gnn-ode,0.5,1.0,1.0,1.0,1069.5,0,gcbf+,yield,1.0,14.25,0.0,0,"
+            "obstacles+agents")
 
 
 @pytest.mark.parametrize("text, message", [
     ("", r"episodes file .*bad\.csv is empty"),
     ("spec,env,n\n" + GOOD_ROW, r"bad\.csv:1: the header is spec,env,n, not the episodes"),
     (f"{GOOD_ROW}\n", r"bad\.csv:1: the header is seq,dubins"),
-    ("HEADER\n" + GOOD_ROW + "\nseq,dubins,8,1,gnn-ode,fast,1.0,1.0,1.0,,0,gcbf+,stop,,,,0",
+    ("HEADER\n" + GOOD_ROW + "\nseq,dubins,8,1,gnn-ode,fast,1.0,1.0,1.0,,0,gcbf+,stop,,,,0,",
      r"bad\.csv:3: column planning_time_s holds 'fast', not a number"),
     ("HEADER\n" + GOOD_ROW.replace(",8,", ",8.5,"), r"bad\.csv:2: column n holds '8\.5'"),
-    ("HEADER\n\n" + GOOD_ROW + ",extra", r"bad\.csv:3: the row has 18 cells"),
+    ("HEADER\n\n" + GOOD_ROW + ",extra", r"bad\.csv:3: the row has 19 cells"),
     ("HEADER\n" + GOOD_ROW.replace(",1.0,14.25,", ",1.5,14.25,"),
      r"bad\.csv:2: column plan_satisfied_rate is 1\.5, but a rate is a fraction"),
     ("HEADER\n" + GOOD_ROW.replace(",1069.5,", ",nan,"), r"bad\.csv:2: column ttr is nan"),
@@ -396,7 +398,7 @@ def test_files_from_before_the_finished_agents_column_read_as_stop(tmp_path):
     (row,) = read_episodes(path)
     assert row.finished_agents == "stop" and row.controller == "gcbf+"
     assert row.plan_satisfied_rate is None and row.outside_rate is None and row.refine == 0
-    with pytest.raises(EvalFileError, match="the row has 12 cells, but the header names 17"):
+    with pytest.raises(EvalFileError, match="the row has 12 cells, but the header names 18"):
         path.write_text(",".join(EPISODE_COLUMNS) + "\n" + legacy_row + "\n")
         read_episodes(path)
 
@@ -414,8 +416,27 @@ def test_files_from_before_the_plan_measures_read_them_as_unknown(tmp_path):
         read_episodes(path)
 
 
+def test_detour_is_recorded_and_files_from_before_it_read_it_as_unknown(tmp_path):
+    detoured = episode(detour="obstacles+agents")
+    write_episodes(tmp_path / "new.csv", [detoured])
+    assert read_episodes(tmp_path / "new.csv") == [detoured]
+    assert detoured.settings.endswith(" detour=obstacles+agents")
+    assert "detour" not in episode().settings
+    old = tmp_path / "old.csv"
+    old.write_text(",".join(EPISODE_COLUMNS[:-1]) + "\n" + GOOD_ROW.rsplit(",", 1)[0] + "\n")
+    (row,) = read_episodes(old)
+    assert row.detour == "" and row.refine == 0 and row.plan_length_m == 14.25
+    # a file of named specs from before the column: its team columns follow refine
+    team_row = GOOD_ROW.rsplit(",", 1)[0] + ",all,shuttle=4;survey=4"
+    old.write_text(",".join(EPISODE_COLUMNS[:-1] + TEAM_COLUMNS) + "\n" + team_row + "\n")
+    (row,) = read_episodes(old)
+    assert (row.detour, row.subteam, row.team) == ("", "all", "shuttle=4;survey=4")
+    (summary,) = summarize_cells([detoured])
+    assert summary.detour == "obstacles+agents"
+
+
 @pytest.mark.parametrize("other", [dict(controller="cbf-qp"), dict(finished_agents="yield"),
-                                   dict(obstacles=8)])
+                                   dict(obstacles=8), dict(detour="obstacles")])
 def test_a_cell_run_with_two_settings_is_refused(other):
     rows = [episode(seed=0), episode(seed=1, **other), episode(planner="milp", **other)]
     with pytest.raises(EvalFileError, match=r"spec=seq env=dubins n=8 planner=gnn-ode were "

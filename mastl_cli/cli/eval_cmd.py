@@ -103,7 +103,7 @@ def eval_command(
                          "and --time-limit > 0")
     from mastl_cli.cli.interrupts import stop_on_signals
     from mastl_cli.cli.progress import progress_bar
-    from mastl_cli.control import detour_text, resolve_controller
+    from mastl_cli.control import detour_words, resolve_controller
     from mastl_cli.dsl import load_spec
     from mastl_cli.dsl.team import agent_specs, team_text
     from mastl_cli.envs import get_env
@@ -160,7 +160,7 @@ def eval_command(
     part, parts = parse_shard(shard) if shard else (1, 1)
     controller, weights, controller_kind = resolve_controller(
         controller_name, env, controller_checkpoint, detour, detour_agents)
-    detour_settings = detour_text(env, controller_kind, detour, detour_agents)
+    detour_settings = detour_words(env, controller_kind, detour, detour_agents)
     episodes_path, summary_path = out / "episodes.csv", out / "summary.csv"
     if episodes_path.exists() and not resume:
         raise MastlError(f"{episodes_path} exists; pass --resume to continue it, or choose "
@@ -174,6 +174,10 @@ def eval_command(
     for row in rows:
         expected = settings(row.planner.removesuffix(SEPARATE),
                             team_texts.get((row.spec, row.n), row.team))
+        if not row.detour:
+            raise MastlError(f"{episodes_path} was written before mastl recorded the detour, "
+                             "so its episodes cannot be matched to this run's; choose another "
+                             "--out")
         if row.settings != expected:
             raise MastlError(f"{episodes_path} holds episodes run with {row.settings}, not "
                              f"{expected}; resume with those options or choose another --out")
@@ -214,7 +218,8 @@ def eval_command(
                                 s.finish_rate, s.safety_rate, s.success_rate, s.ttr,
                                 obstacles, controller_kind, finished_agents,
                                 s.plan_satisfied_rate, s.plan_length_m, s.outside_rate,
-                                refined, s.subteam, team_texts[(names[i], n)])
+                                refined, detour_settings, s.subteam,
+                                team_texts[(names[i], n)])
                      for s in scores]
             write_episodes(episodes_path, rows)
             finished += len(cell_seeds)

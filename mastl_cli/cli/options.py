@@ -45,8 +45,7 @@ def detour_option():
     return typer.Option(
         None, "--detour/--no-detour",
         help="Turn stalled gcbf+ and cbf-qp agents whose straight path to the goal is blocked "
-             "by an obstacle along its boundary (mastl_cli/control/detour.py; default: on "
-             "for dubins and si).")
+             "by an obstacle along its boundary (mastl_cli/control/detour.py; default: on).")
 
 
 def detour_agents_option():

@@ -4,12 +4,14 @@ Kinds: nominal (each env's u_ref, blind to others), cbf-qp (hand-designed pairwi
 gcbf+ (learned; weights from a checkpoint directory), gcbf+qp (the same weights, the policy's
 action filtered at run time by the learned CBF's own condition). The safe kinds can be wrapped
 in `Detouring` (control.detour): it turns a stalled agent whose straight path is blocked by an
-obstacle along the obstacle's boundary. By default the car and the single integrator are:
-the car cannot sidestep, and the detour lifted its goal-reaching success from 0.89 to 0.93
-(GCBF+, N = 8, seeds 100-199); the single integrator's GCBF+ stalls at obstacles (N = 8, 100
-seeds: 0.949 to 0.978; N = 128: 0.752 to 0.866; N = 512: 0.660 to 0.791), while the double
-integrator slides past obstacles by itself and lost with it (0.93 to 0.89; N = 128, 3 seeds:
-0.781 to 0.750).
+obstacle along the obstacle's boundary. By default every env is: the car cannot sidestep,
+and the detour lifted its goal-reaching success from 0.89 to 0.93 (GCBF+, N = 8, seeds
+100-199); the single integrator's GCBF+ stalls at obstacles (N = 8, 100 seeds: 0.949 to
+0.978; N = 128: 0.752 to 0.866; N = 512: 0.660 to 0.791); the double integrator's GCBF+ for
+crowds stalls at obstacles too (the paper's DoubleIntegrator table with 8 obstacles, gcbf+qp,
+10 seeds: mean success 0.782 to 0.824, no cell lower; goal-reaching, N = 8 and 32, 50 seeds:
+success the same, deadlocks 0.14-0.17 to 0.02-0.05; bench/notes/2026-12-24-di-detour.md).
+Its first GCBF+ had slid past obstacles by itself and lost with the detour (0.93 to 0.89).
 For the learned kinds the detour also treats other agents as blockers (`detour_agents`): a
 learned CBF keeps a stalled agent about four radii from its neighbours, and in the crowd test
 (goals in the paper's regions) that deadlock is most of what GCBF+ loses (bench/notes). Not
@@ -33,7 +35,7 @@ LEARNED = ("gcbf+", "gcbf+qp")
 # >= 97.5 % in every cell; gcbf+ (the paper's) stays a --controller away
 # (bench/notes/2026-12-18-gcbfqp-default-planners.md)
 DEFAULT_LEARNED = "gcbf+qp"
-DETOUR_BY_DEFAULT = frozenset({"dubins", "si"})
+DETOUR_BY_DEFAULT = frozenset({"dubins", "si", "di"})
 # envs whose learned kinds detour round obstacles only by default (see the module's text)
 OBSTACLES_ONLY_DETOUR = frozenset({"si"})
 
@@ -57,14 +59,13 @@ def _detour_choice(env: Env, kind: str, detour: bool | None, detour_agents: bool
     return wanted, agents_default if detour_agents is None else detour_agents, agents_default
 
 
-def detour_text(env: Env, kind: str, detour: bool | None, detour_agents: bool | None) -> str:
-    """The detour settings that differ from the env's and kind's defaults, as
-    'detour=on|off detour_agents=on|off' ('' where both are the defaults)."""
-    wanted, agents, agents_default = _detour_choice(env, kind, detour, detour_agents)
-    parts = [f"{key}={'on' if value else 'off'}" for key, value, usual in (
-        ("detour", wanted, detour_default(env)), ("detour_agents", agents, agents_default))
-        if value != usual]
-    return " ".join(parts)
+def detour_words(env: Env, kind: str, detour: bool | None, detour_agents: bool | None) -> str:
+    """What the agents of a run detour round, whatever the defaults: 'off', 'obstacles' or
+    'obstacles+agents' (the nominal controller is never detoured)."""
+    wanted, agents, _ = _detour_choice(env, kind, detour, detour_agents)
+    if not wanted or kind == "nominal":
+        return "off"
+    return "obstacles+agents" if agents else "obstacles"
 
 
 def _with_detour(controller, env: Env, detour: bool | None, detour_agents: bool | None = None):
@@ -123,4 +124,4 @@ def resolve_controller(kind: str | None, env: Env, checkpoint: Path | None = Non
 
 
 __all__ = ["AGENT_CLEARANCE", "CONTROLLERS", "DEFAULT_LEARNED", "NominalController",
-           "detour_default", "detour_text", "for_rollouts", "get_controller", "resolve_controller"]
+           "detour_default", "detour_words", "for_rollouts", "get_controller", "resolve_controller"]

@@ -25,15 +25,17 @@ from mastl_cli.io.atomic import atomic_output
 EPISODE_COLUMNS = ("spec", "env", "n", "seed", "planner", "planning_time_s", "finish_rate",
                    "safety_rate", "success_rate", "ttr", "obstacles", "controller",
                    "finished_agents", "plan_satisfied_rate", "plan_length_m", "outside_rate",
-                   "refine")
+                   "refine", "detour")
 # Older files hold a prefix of the columns: without finished_agents (every agent stopped when
-# it finished), without the plan measures (read as unknown), or without refine (plans were
-# never refined: 0).
+# it finished), without the plan measures (read as unknown), without refine (plans were
+# never refined: 0), or without detour (not recorded: "").
 # Runs of a spec file with named specs add these (files without them: one spec for every
 # agent, subteam all and team "")
 TEAM_COLUMNS = ("subteam", "team")
 _ALL_COLUMNS = EPISODE_COLUMNS + TEAM_COLUMNS
 _OLDEST_COLUMNS = EPISODE_COLUMNS[:12]
+# a file of named specs written before the detour column
+_TEAM_COLUMNS_BEFORE_DETOUR = EPISODE_COLUMNS[:-1] + TEAM_COLUMNS
 RATE_COLUMNS = ("finish_rate", "safety_rate", "success_rate", "plan_satisfied_rate",
                 "outside_rate")
 _OPTIONAL_COLUMNS = ("ttr", "plan_satisfied_rate", "plan_length_m", "outside_rate")
@@ -76,6 +78,9 @@ class EpisodeRow:
     plan_length_m: float | None = None  # mean over the agents
     outside_rate: float | None = None
     refine: int = 0  # test-time refinement steps of learned plans (mastl_cli.planning.refine)
+    # what the agents detoured round (control.detour_words: off, obstacles, obstacles+agents);
+    # "" in files written before it was recorded
+    detour: str = ""
     # a spec file with named specs has a row per episode for all agents and one per named
     # spec's agents (subteam); team is the composition, like shuttle=4,survey=4 ("" for one
     # spec for every agent)
@@ -97,12 +102,12 @@ class EpisodeRow:
     @property
     def settings(self) -> str:
         return run_settings(self.obstacles, self.controller, self.finished_agents, self.refine,
-                            self.team)
+                            self.team, self.detour)
 
 
 _INT_COLUMNS = ("n", "seed", "obstacles", "refine")
 _TEXT_COLUMNS = ("spec", "env", "planner", "controller", "finished_agents", "subteam")
-_MAY_BE_EMPTY = ("team",)
+_MAY_BE_EMPTY = ("team", "detour")
 
 
 def write_episodes(path: str | Path, rows: Iterable[EpisodeRow]) -> None:
@@ -124,12 +129,14 @@ def read_episodes(path: str | Path) -> list[EpisodeRow]:
         if header is None:
             raise EvalFileError(f"episodes file {path} is empty; its first line must be the "
                                 f"header {','.join(EPISODE_COLUMNS)}")
+        header = tuple(header)
         known = (len(_OLDEST_COLUMNS) <= len(header) <= len(EPISODE_COLUMNS)
-                 or tuple(header) == _ALL_COLUMNS)
-        if not known or tuple(header) != _ALL_COLUMNS[:len(header)]:
+                 and header == EPISODE_COLUMNS[:len(header)]) or header in (
+            _ALL_COLUMNS, _TEAM_COLUMNS_BEFORE_DETOUR)
+        if not known:
             raise EvalFileError(f"{path}:1: the header is {','.join(header)}, not the episodes "
                                 f"header {','.join(EPISODE_COLUMNS)}")
-        return [_parse_episode(path, reader.line_num, cells, tuple(header))
+        return [_parse_episode(path, reader.line_num, cells, header)
                 for cells in reader if cells]
     except csv.Error as error:
         raise EvalFileError(f"{path}:{reader.line_num}: not CSV: {error}") from None
@@ -238,6 +245,7 @@ class CellSummary:
     obstacles: int = 0
     subteam: str = WHOLE_TEAM  # the agents summarised: all, or one named spec's
     team: str = ""  # the composition, for a spec file with named specs
+    detour: str = ""  # EpisodeRow.detour
 
     @property
     def cell(self) -> CellKey:
@@ -256,11 +264,11 @@ SUMMARY_COLUMNS = tuple(field.name for field in fields(CellSummary))
 def run_settings(obstacles: int, controller: str, finished_agents: str, refine: int = 0,
                  team: str = "", detour: str = "") -> str:
     """What, besides the cell, decides an episode's numbers: the episodes of one cell must
-    agree on it for their mean to mean anything. detour: control.detour_text's words, where
-    the run's detour is not the env's default."""
+    agree on it for their mean to mean anything. detour: control.detour_words ("" where it
+    was not recorded)."""
     return (f"obstacles={obstacles} controller={controller} finished_agents={finished_agents}"
             + (f" refine={refine}" if refine else "") + (f" team={team}" if team else "")
-            + (f" {detour}" if detour else ""))
+            + (f" detour={detour}" if detour else ""))
 
 
 def summarize_cells(rows: Iterable[EpisodeRow]) -> list[CellSummary]:
@@ -304,7 +312,7 @@ def _summarize(cell: CellKey, rows: list[EpisodeRow]) -> CellSummary:
     return CellSummary(*cell, episodes=len(rows), planning_time_s_median=float(np.median(times)),
                        ttr_episodes=sum(row.ttr is not None for row in rows),
                        obstacles=rows[0].obstacles, subteam=rows[0].subteam,
-                       team=rows[0].team, **stats)
+                       team=rows[0].team, detour=rows[0].detour, **stats)
 
 
 def _write_csv(path: str | Path, header: Sequence[str], rows: Iterable[tuple]) -> None:
