@@ -741,6 +741,15 @@ def test_refinement_brings_a_robust_plan_back_inside_the_workspace(spec):
     blind = dataclasses.replace(config, lambda_workspace=0.0)
     kept = refine_waypoints(plan, start, context, blind, 60)
     np.testing.assert_array_equal(kept.waypoints, plan)
+    # a waypoint that one step cannot bring back (1 m past the edge, the steps about 0.1 m)
+    # is pulled onto the edge at the end, since the spec does not need it there
+    far = plan.at[0, 1].set(jnp.asarray([-1.5, 0.0]))
+    pulled = refine_waypoints(far, start, context, config, 1).waypoints
+    assert float(plan_overshoot(pulled, context)[0]) == 0.0
+    assert float(jnp.min(pulled[0, 1])) == -0.5
+    assert float(compiled.robustness(pulled)[0]) >= 0.15
+    assert float(plan_overshoot(refine_waypoints(far, start, context, blind, 1).waypoints,
+                                context)[0]) > 0.5  # no workspace term: nothing pulls it
     # inside the edge (the area grown by 0.5 m) is inside; a region beyond it widens it
     inside = plan.at[0, 1].set(jnp.asarray([4.4, 4.45]))
     assert float(plan_overshoot(inside, context)[0]) == 0.0

@@ -279,13 +279,18 @@ def workspace_bounds(spec: s.Spec, area_size: float, inset: float = 0.0
     return (low[0], low[1]), (high[0], high[1])
 
 
-def plan_overshoot(waypoints: Array, context: LossContext) -> Array:
-    """[N]: how far (m) each agent's waypoints [N, T+1, 2] go, at most, beyond where a plan
-    counts as inside: the edge of measures.outside_edges, or the workspace's side where a
-    spec's region lies beyond that edge (workspace_bounds)."""
+def inside_limits(context: LossContext, dtype) -> tuple[Array, Array]:
+    """(low [2], high [2]): where a plan counts as inside: the edge of
+    measures.outside_edges, or the workspace's side where a spec's region lies beyond that
+    edge (workspace_bounds)."""
     edge_low, edge_high = outside_edges(context.params.area_size)
-    low, high = (jnp.asarray(corner, waypoints.dtype) for corner in context.workspace)
-    low, high = jnp.minimum(low, edge_low), jnp.maximum(high, edge_high)
+    low, high = (jnp.asarray(corner, dtype) for corner in context.workspace)
+    return jnp.minimum(low, edge_low), jnp.maximum(high, edge_high)
+
+
+def plan_overshoot(waypoints: Array, context: LossContext) -> Array:
+    """[N]: how far (m) each agent's waypoints [N, T+1, 2] go, at most, beyond inside_limits."""
+    low, high = inside_limits(context, waypoints.dtype)
     beyond = jnp.maximum(jax.nn.relu(low - waypoints), jax.nn.relu(waypoints - high))
     return jnp.max(beyond, axis=(-2, -1))
 

@@ -34,6 +34,7 @@ from mastl_cli.envs import EnvState
 from mastl_cli.planning.losses import (
     ROLLOUT_TERMS,
     LossContext,
+    inside_limits,
     path_clearance,
     path_lengths,
     plan_overshoot,
@@ -156,9 +157,26 @@ def refine_waypoints(waypoints: Array, start: EnvState, context: LossContext, co
         return done + more, best, best_quality
 
     # a loop, not two calls, so that the descent is traced and compiled once
-    done, best, _ = jax.lax.fori_loop(0, 2, phase, (jnp.zeros((), jnp.int32), waypoints,
-                                                     network_quality))
+    done, best, best_quality = jax.lax.fori_loop(0, 2, phase, (jnp.zeros((), jnp.int32),
+                                                               waypoints, network_quality))
+    if config.lambda_workspace > 0:
+        # the workspace term is soft, and a kept plan may still reach a few cm past the edge
+        # (bench/notes/2026-12-24-workspace-clip.md): pulled onto it where that costs the agent
+        # no quality and brings it no nearer the others than the separation distance
+        low, high = inside_limits(context, best.dtype)
+        inside = jnp.clip(best, low, high)
+        spread = jnp.minimum(nearest_other(best), config.separation_distance)
+        keep = (quality(inside) >= best_quality) & (nearest_other(inside) >= spread)
+        best = jnp.where(keep[:, None, None], inside, best)
     return Refinement(best, done)
+
+
+def nearest_other(plan: Array) -> Array:
+    """[N]: how near (m) each agent's waypoints [N, T+1, 2] come to another's at the same
+    plan time (inf for one agent)."""
+    gaps = jnp.sqrt(jnp.sum((plan[:, None] - plan[None, :]) ** 2, axis=-1))  # [N, N, T+1]
+    others = ~jnp.eye(plan.shape[0], dtype=bool)[:, :, None]
+    return jnp.min(jnp.where(others, gaps, jnp.inf), axis=(1, 2))
 
 
 RESTART_SHIFT = 0.1  # m: a copy's move towards its agent's start
