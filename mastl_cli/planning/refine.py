@@ -10,7 +10,9 @@ that stays that robust, and the network's plan where refinement did not improve 
 robustness (bench/notes/2026-12-24-refine-length.md). With obstacles, a path that comes
 nearer one than the obstacle clearance, and any plan with a waypoint outside the workspace,
 counts as robust only by up to the target less the shortfall (plan_quality). The separation
-term compares the paths between the waypoints too (REFINE_SEPARATION_SAMPLES).
+term compares the paths between the waypoints too (REFINE_SEPARATION_SAMPLES). Waypoints left
+past the workspace's edge at the end are clipped onto it where that costs nothing
+(nearest_other).
 
 Descent cannot reorder an agent's visits: from a first guess that visits the regions in an
 order the spec rejects it stops on a saddle (bench/notes/2026-12-18-until-saddle.md). So an
