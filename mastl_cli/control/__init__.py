@@ -50,19 +50,19 @@ AGENT_CLEARANCE = DETOUR_AGENT_CLEARANCE
 
 
 def _detour_choice(env: Env, kind: str, detour: bool | None, detour_agents: bool | None
-                   ) -> tuple[bool, bool, bool]:
-    """(detour, detour_agents, the agents' default) as asked, None meaning the default: the
-    env's for the detour; for the agents, on for the learned kinds where the detour is on,
-    but for the envs of OBSTACLES_ONLY_DETOUR."""
+                   ) -> tuple[bool, bool]:
+    """(detour, detour_agents) as asked, None meaning the default: the env's for the detour;
+    for the agents, on for the learned kinds where the detour is on, but for the envs of
+    OBSTACLES_ONLY_DETOUR."""
     wanted = detour_default(env) if detour is None else detour
     agents_default = wanted and kind in LEARNED and env.name not in OBSTACLES_ONLY_DETOUR
-    return wanted, agents_default if detour_agents is None else detour_agents, agents_default
+    return wanted, agents_default if detour_agents is None else detour_agents
 
 
 def detour_words(env: Env, kind: str, detour: bool | None, detour_agents: bool | None) -> str:
     """What the agents of a run detour round, whatever the defaults: 'off', 'obstacles' or
     'obstacles+agents' (the nominal controller is never detoured)."""
-    wanted, agents, _ = _detour_choice(env, kind, detour, detour_agents)
+    wanted, agents = _detour_choice(env, kind, detour, detour_agents)
     if not wanted or kind == "nominal":
         return "off"
     return "obstacles+agents" if agents else "obstacles"
@@ -71,8 +71,8 @@ def detour_words(env: Env, kind: str, detour: bool | None, detour_agents: bool |
 def _with_detour(controller, env: Env, detour: bool | None, detour_agents: bool | None = None):
     """`controller` wrapped in Detouring if asked, or by the env's default when detour is None;
     detour_agents (None: on for the learned kinds) makes other agents blockers too."""
-    wanted, agents, _ = _detour_choice(env, getattr(controller, "name", ""), detour,
-                                       detour_agents)
+    wanted, agents = _detour_choice(env, getattr(controller, "name", ""), detour,
+                                    detour_agents)
     if agents and not wanted:
         raise MastlError("--detour-agents needs the detour; leave out --no-detour")
     if not wanted:
