@@ -8,6 +8,7 @@ from typing import List, Optional
 import typer
 
 from mastl_cli.cli.options import (
+    controller_option,
     detour_agents_option,
     detour_option,
     max_rows_option,
@@ -53,10 +54,7 @@ def eval_command(
     time_limit: float = typer.Option(10.0, "--time-limit", metavar="SECONDS",
                                      help="MILP time limit per agent."),
     threads: int = typer.Option(1, "--threads", metavar="T", help="MILP solver threads."),
-    controller_name: str = typer.Option(
-        "gcbf+qp", "--controller", metavar="KIND",
-        help="Controller that follows the plans: gcbf+qp (the GCBF+ policy filtered by its "
-             "learned CBF), gcbf+ (the paper's: the policy alone), cbf-qp or nominal."),
+    controller_name: Optional[str] = controller_option("plans"),
     controller_checkpoint: Optional[Path] = typer.Option(
         None, "--controller-checkpoint", metavar="DIR",
         help="GCBF+ controller (default: the one shipped for ENV)."),
@@ -78,7 +76,7 @@ def eval_command(
     separate: bool = separate_planners_option(),
 ):
     """Run every combination of spec, N and planner over the same seeds with the GCBF+
-    controller filtered by its learned CBF (gcbf+qp, or --controller), write
+    controller filtered by its learned CBF (gcbf+qp; for di gcbf+shield; or --controller), write
     DIR/episodes.csv (a row per episode and planner) and
     DIR/summary.csv (mean, median and std per cell), print the comparison beside the paper's
     published numbers, and draw bar charts with error bars.
@@ -103,7 +101,7 @@ def eval_command(
                          "and --time-limit > 0")
     from mastl_cli.cli.interrupts import stop_on_signals
     from mastl_cli.cli.progress import progress_bar
-    from mastl_cli.control import detour_words, resolve_controller
+    from mastl_cli.control import default_learned, detour_words, resolve_controller
     from mastl_cli.dsl import load_spec
     from mastl_cli.dsl.team import agent_specs, team_text
     from mastl_cli.envs import get_env
@@ -159,7 +157,7 @@ def eval_command(
     team_texts = {key: team_text(assigned) for key, assigned in compositions.items()}
     part, parts = parse_shard(shard) if shard else (1, 1)
     controller, weights, controller_kind = resolve_controller(
-        controller_name, env, controller_checkpoint, detour, detour_agents)
+        controller_name or default_learned(env), env, controller_checkpoint, detour, detour_agents)
     detour_settings = detour_words(env, controller_kind, detour, detour_agents)
     episodes_path, summary_path = out / "episodes.csv", out / "summary.csv"
     if episodes_path.exists() and not resume:

@@ -10,7 +10,7 @@ from typing import Optional
 import typer
 from rich.table import Table
 
-from mastl_cli.cli.options import detour_agents_option, detour_option
+from mastl_cli.cli.options import controller_option, detour_agents_option, detour_option
 from mastl_cli.cli.progress import progress_bar
 from mastl_cli.cli.render import print_json, stdout_console
 from mastl_cli.errors import MastlError
@@ -37,10 +37,7 @@ def eval_controller_command(
         help="Steps per episode (default: 1024, or twice the steps needed to cross the "
              "diagonal of the box holding every start and goal at the env's speed limit, "
              "whichever is more)."),
-    controller: Optional[str] = typer.Option(
-        None, "--controller", metavar="KIND",
-        help="gcbf+qp (default where a checkpoint exists: the GCBF+ policy filtered by its "
-             "learned CBF), gcbf+ (the paper's: the policy alone), cbf-qp or nominal."),
+    controller: Optional[str] = controller_option("goals"),
     checkpoint: Optional[Path] = typer.Option(None, "--controller-checkpoint", metavar="DIR",
                                               help="A GCBF+ checkpoint directory."),
     detour: Optional[bool] = detour_option(),

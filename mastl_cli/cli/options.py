@@ -40,6 +40,17 @@ def separate_planners_option():
              "instead of the team's one planner.")
 
 
+def controller_option(followed: str):
+    """--controller of the closed-loop commands (None: the env's learned default where a
+    GCBF+ checkpoint exists, control.default_learned)."""
+    return typer.Option(
+        None, "--controller", metavar="KIND",
+        help=f"Controller that follows the {followed}: gcbf+qp (the GCBF+ policy filtered by "
+             "its learned CBF; the default, but for di), gcbf+shield (gcbf+qp's action, or the "
+             "nominal one where the policy stalls, through cbf-qp's barrier filter; di's "
+             "default), gcbf+ (the paper's: the policy alone), cbf-qp or nominal.")
+
+
 def detour_option():
     """--detour/--no-detour of the closed-loop commands (None: the env's default)."""
     return typer.Option(

@@ -8,7 +8,7 @@ from typing import Optional
 import typer
 from rich.table import Table
 
-from mastl_cli.cli.options import detour_agents_option, detour_option
+from mastl_cli.cli.options import controller_option, detour_agents_option, detour_option
 from mastl_cli.cli.progress import progress_bar
 from mastl_cli.cli.render import print_json, stdout_console
 from mastl_cli.dsl.serialize import json_number
@@ -17,11 +17,7 @@ from mastl_cli.dsl.serialize import json_number
 def simulate_command(
     plan_path: Path = typer.Argument(..., metavar="PLAN.json", help="A plan file (see "
                                      "mastl-plan(5)), e.g. from mastl plan."),
-    controller: Optional[str] = typer.Option(
-        None, "--controller", metavar="KIND",
-        help="Controller that follows the waypoints: gcbf+qp (default where a checkpoint "
-             "exists: the GCBF+ policy filtered by its learned CBF), gcbf+ (the paper's: the "
-             "policy alone), cbf-qp or nominal."),
+    controller: Optional[str] = controller_option("waypoints"),
     checkpoint: Optional[Path] = typer.Option(None, "--controller-checkpoint", metavar="DIR",
                                               help="A GCBF+ checkpoint directory."),
     detour: Optional[bool] = detour_option(),

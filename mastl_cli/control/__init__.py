@@ -2,7 +2,9 @@
 
 Kinds: nominal (each env's u_ref, blind to others), cbf-qp (hand-designed pairwise CBF-QP),
 gcbf+ (learned; weights from a checkpoint directory), gcbf+qp (the same weights, the policy's
-action filtered at run time by the learned CBF's own condition). The safe kinds can be wrapped
+action filtered at run time by the learned CBF's own condition), gcbf+shield (gcbf+qp's
+action, or the nominal one where it stalls, through cbf-qp's filter: control.shield). The safe
+kinds can be wrapped
 in `Detouring` (control.detour): it turns a stalled agent whose straight path is blocked by an
 obstacle along the obstacle's boundary. By default every env is: the car cannot sidestep,
 and the detour lifted its goal-reaching success from 0.89 to 0.93 (GCBF+, N = 8, seeds
@@ -28,16 +30,24 @@ from mastl_cli.envs import Env
 from mastl_cli.envs.world import DETOUR_AGENT_CLEARANCE
 from mastl_cli.errors import MastlError
 
-CONTROLLERS = ("nominal", "cbf-qp", "gcbf+", "gcbf+qp")
-LEARNED = ("gcbf+", "gcbf+qp")
+CONTROLLERS = ("nominal", "cbf-qp", "gcbf+", "gcbf+qp", "gcbf+shield")
+LEARNED = ("gcbf+", "gcbf+qp", "gcbf+shield")
 # the default: the GCBF+ policy filtered by its own learned CBF. Under it the shipped planners'
 # 30-seed DubinsCar table rose from 94.7 to 96.2 % (GNN-ODE) and 92.2 to 95.4 % (ODE), safety
 # >= 97.5 % in every cell; gcbf+ (the paper's) stays a --controller away
 # (bench/notes/2026-12-18-gcbfqp-default-planners.md)
 DEFAULT_LEARNED = "gcbf+qp"
+# envs whose learned default is gcbf+shield instead: the double integrator's GCBF+ stalls
+# among obstacles where its way is open (bench/notes/2026-12-24-gcbf-shield.md)
+SHIELDED_BY_DEFAULT = frozenset({"di"})
 DETOUR_BY_DEFAULT = frozenset({"dubins", "si", "di"})
 # envs whose learned kinds detour round obstacles only by default (see the module's text)
 OBSTACLES_ONLY_DETOUR = frozenset({"si"})
+
+
+def default_learned(env: Env) -> str:
+    """The learned kind that runs where none is named."""
+    return "gcbf+shield" if env.name in SHIELDED_BY_DEFAULT else DEFAULT_LEARNED
 
 
 def detour_default(env: Env) -> bool:
@@ -99,15 +109,16 @@ def resolve_controller(kind: str | None, env: Env, checkpoint: Path | None = Non
     """(controller, weights, kind) for a CLI's --controller, --controller-checkpoint and
     --detour/--no-detour and --detour-agents/--no-detour-agents.
 
-    No kind: gcbf+qp (DEFAULT_LEARNED) where a checkpoint is given or a finished one is
-    shipped for the env, else nominal. detour None: the env's default (detour_default). The
-    nominal controller is never detoured: it is the baseline blind to everything.
+    No kind: the env's learned default (default_learned) where a checkpoint is given or a
+    finished one is shipped for the env, else nominal. detour None: the env's default
+    (detour_default). The nominal controller is never detoured: it is the baseline blind to
+    everything.
     """
     from mastl_cli.control.checkpoints import load_gcbf, shipped_controller_dir, training_finished
 
     shipped = shipped_controller_dir(env.name)
     if kind is None:
-        kind = (DEFAULT_LEARNED if checkpoint is not None or training_finished(shipped)
+        kind = (default_learned(env) if checkpoint is not None or training_finished(shipped)
                 else "nominal")
     if kind not in LEARNED:
         if checkpoint is not None:
@@ -119,9 +130,15 @@ def resolve_controller(kind: str | None, env: Env, checkpoint: Path | None = Non
         raise MastlError(f"no GCBF+ controller is shipped for env '{env.name}' (looked in "
                          f"{shipped}); train one with mastl train-controller --env {env.name} "
                          "or pass --controller-checkpoint DIR")
-    controller, weights, _ = load_gcbf(directory, env, with_qp=kind == "gcbf+qp")
+    controller, weights, _ = load_gcbf(directory, env, with_qp=kind != "gcbf+")
+    if kind == "gcbf+shield":
+        from mastl_cli.control.cbf_qp import CbfQpController
+        from mastl_cli.control.shield import ShieldedController
+
+        controller = ShieldedController(controller, CbfQpController(env))
     return _with_detour(controller, env, detour, detour_agents), weights, kind
 
 
 __all__ = ["AGENT_CLEARANCE", "CONTROLLERS", "DEFAULT_LEARNED", "NominalController",
-           "detour_default", "detour_words", "for_rollouts", "get_controller", "resolve_controller"]
+           "default_learned", "detour_default", "detour_words", "for_rollouts", "get_controller",
+           "resolve_controller"]

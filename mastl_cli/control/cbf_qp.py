@@ -128,10 +128,15 @@ class CbfQpController:
             raise CbfQpConfigError(f"cbf-qp margin must be 0 or more, got {self.margin}.")
 
     def __call__(self, weights, state: EnvState, params: WorldParams) -> Array:
+        return self.filter(self.env.u_ref(state, params), state, params)
+
+    def filter(self, reference: Array, state: EnvState, params: WorldParams) -> Array:
+        """The action nearest `reference` [N, A] (within the action box) that keeps every
+        barrier row: the controller is this filter applied to u_ref."""
         G, b, mask = self.barrier_rows(state, params)
         limit = self.env.action_limit(params)
-        return solve_box_qp(self.env.u_ref(state, params), G, b, mask, -limit, limit,
-                            self.slack_weight, self.iterations)
+        return solve_box_qp(reference, G, b, mask, -limit, limit, self.slack_weight,
+                            self.iterations)
 
     def barrier_rows(self, state: EnvState, params: WorldParams) -> tuple[Array, Array, Array]:
         """Each agent's barrier conditions as rows G u + b >= 0: G [N, C, A], b and mask
