@@ -45,8 +45,11 @@ def test_stalled_means_away_from_the_goal_with_an_action_short_of_the_nominal_sh
     nominal = jnp.asarray([[1.0, 0.0], [0.1, 0.0], [0.0, 1.0]])
     actions = jnp.asarray([[0.2, 0.0], [0.0, 0.0], [0.0, 0.3]])
     # agent 0: 0.2 < 0.25 of 1; agent 1: at its goal (0.05 m); agent 2: 0.3 >= 0.25
-    assert stalled_by_policy(actions, nominal, state, ShieldConfig()).tolist() == [
+    assert stalled_by_policy(actions, nominal, state, ShieldConfig(stall_share=0.25)).tolist() == [
         True, False, False]
+    # the default (1): agent 2's 0.3 is shorter than its nominal 1 too
+    assert stalled_by_policy(actions, nominal, state, ShieldConfig()).tolist() == [
+        True, False, True]
     assert stalled_by_policy(actions, nominal, state, ShieldConfig(stall_share=0.1)).tolist() == [
         False, False, False]
 
@@ -75,10 +78,16 @@ def test_a_policy_that_stands_still_is_replaced_by_the_nominal_action_in_the_ope
     np.testing.assert_allclose(np.asarray(still[-1, 0]), [0.5, 0.5])
 
 
-def test_a_moving_policy_passes_unchanged_in_the_open():
+def test_a_policy_faster_than_the_nominal_passes_unchanged_in_the_open():
     state = di_state([[0.5, 0.5]], [[3.0, 0.5]])
-    shield = ShieldedController(FixedPolicy((0.3, -0.2)), CbfQpController(DI))
-    np.testing.assert_allclose(shield(None, state, DI.params), [[0.3, -0.2]], atol=1e-5)
+    nominal = float(np.linalg.norm(DI.u_ref(state, DI.params)))
+    shield = ShieldedController(FixedPolicy((0.9, -0.4)), CbfQpController(DI))
+    assert np.hypot(0.9, -0.4) > nominal  # so it is not stalled
+    np.testing.assert_allclose(shield(None, state, DI.params), [[0.9, -0.4]], atol=1e-5)
+    # slower than the nominal action: the nominal action stands in
+    slow = ShieldedController(FixedPolicy((0.3, -0.2)), CbfQpController(DI))
+    np.testing.assert_allclose(slow(None, state, DI.params), DI.u_ref(state, DI.params),
+                               atol=1e-5)
 
 
 def test_the_filter_keeps_a_policy_driving_into_a_wall_out_of_it():
@@ -92,8 +101,8 @@ def test_the_filter_keeps_a_policy_driving_into_a_wall_out_of_it():
 
 
 def test_di_defaults_to_the_shield_and_the_kind_is_wired_to_the_shipped_checkpoint():
-    assert default_learned(DI) == "gcbf+shield"
-    assert default_learned(get_env("dubins")) == default_learned(get_env("si")) == "gcbf+qp"
+    assert default_learned(DI) == default_learned(get_env("dubins")) == "gcbf+shield"
+    assert default_learned(get_env("si")) == "gcbf+qp"
     controller, weights, kind = resolve_controller(None, DI)
     assert kind == "gcbf+shield" and weights is not None
     assert isinstance(controller, Detouring) and controller.name == "gcbf+shield"

@@ -76,7 +76,7 @@ def eval_command(
     separate: bool = separate_planners_option(),
 ):
     """Run every combination of spec, N and planner over the same seeds with the GCBF+
-    controller filtered by its learned CBF (gcbf+qp; for di gcbf+shield; or --controller), write
+    controller behind a shield (gcbf+shield; for si gcbf+qp; or --controller), write
     DIR/episodes.csv (a row per episode and planner) and
     DIR/summary.csv (mean, median and std per cell), print the comparison beside the paper's
     published numbers, and draw bar charts with error bars.

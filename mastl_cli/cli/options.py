@@ -45,10 +45,10 @@ def controller_option(followed: str):
     GCBF+ checkpoint exists, control.default_learned)."""
     return typer.Option(
         None, "--controller", metavar="KIND",
-        help=f"Controller that follows the {followed}: gcbf+qp (the GCBF+ policy filtered by "
-             "its learned CBF; the default, but for di), gcbf+shield (gcbf+qp's action, or the "
-             "nominal one where the policy stalls, through cbf-qp's barrier filter; di's "
-             "default), gcbf+ (the paper's: the policy alone), cbf-qp or nominal.")
+        help=f"Controller that follows the {followed}: gcbf+shield (gcbf+qp's action, or the "
+             "nominal one where the policy's is shorter, through cbf-qp's barrier filter; the "
+             "default for di and dubins), gcbf+qp (the GCBF+ policy filtered by its learned "
+             "CBF; si's default), gcbf+ (the paper's: the policy alone), cbf-qp or nominal.")
 
 
 def detour_option():

@@ -38,8 +38,10 @@ LEARNED = ("gcbf+", "gcbf+qp", "gcbf+shield")
 # (bench/notes/2026-12-18-gcbfqp-default-planners.md)
 DEFAULT_LEARNED = "gcbf+qp"
 # envs whose learned default is gcbf+shield instead: the double integrator's GCBF+ stalls
-# among obstacles where its way is open (bench/notes/2026-12-24-gcbf-shield.md)
-SHIELDED_BY_DEFAULT = frozenset({"di"})
+# among obstacles where its way is open, and under the shield the car's tables rise too (the
+# single integrator's did not move: its agents deadlock behind obstacles, stall or not;
+# bench/notes/2026-12-24-gcbf-shield.md)
+SHIELDED_BY_DEFAULT = frozenset({"di", "dubins"})
 DETOUR_BY_DEFAULT = frozenset({"dubins", "si", "di"})
 # envs whose learned kinds detour round obstacles only by default (see the module's text)
 OBSTACLES_ONLY_DETOUR = frozenset({"si"})

@@ -6,8 +6,8 @@ in GCBF+'s goal-reaching test, an agent 0.24 m from its goal and 0.15 m from an 
 its straight path to the goal moving away from the obstacle and no other agent within 1.3 m,
 stood still for 600 steps, because the policy's output cancelled the nominal action
 (bench/notes/2026-12-24-gcbf-shield.md). So where the learned action is shorter than
-`stall_share` of the nominal one, and the agent is not at its goal, the nominal action stands
-in for it. The nominal action is blind to others, and switching controllers from step to step
+`stall_share` of the nominal one (by default: shorter than it), and the agent is not at its
+goal, the nominal action stands in for it. The nominal action is blind to others, and switching controllers from step to step
 breaks both one's and the other's invariance (tried without a shield: agents were pushed
 inside obstacles), so every agent's action then passes cbf-qp's filter
 (CbfQpController.filter): the hand-designed barriers to neighbours and LiDAR hits, whichever
@@ -30,9 +30,11 @@ from mastl_cli.envs.geometry import safe_norm
 
 @dataclass(frozen=True)
 class ShieldConfig:
-    # the learned action counts as stalled below this share of the nominal action's length
-    # (tried: 0.25 only; bench/notes/2026-12-24-gcbf-shield.md)
-    stall_share: float = 0.25
+    # the learned action counts as stalled below this share of the nominal action's length.
+    # Tried 0.25, 0.5 and 1 on the paper's tables with 8 obstacles (GNN-ODE, 10 seeds): mean
+    # success 90.8 / 92.6 / 94.3 % (di) and 96.3 / 95.7 / 97.3 % (dubins), safety >= 98.8 %
+    # throughout (bench/notes/2026-12-24-gcbf-shield.md)
+    stall_share: float = 1.0
     goal_tolerance: float = 0.1  # metres (2 agent radii): an agent this near its goal is there
 
 
