@@ -65,8 +65,8 @@ def detour_agents_option():
     return typer.Option(
         None, "--detour-agents/--no-detour-agents",
         help="With the detour, treat other agents as blockers too, so that a stalled agent "
-             "turns past a neighbour in its way instead of waiting (default: on for gcbf+ "
-             "and gcbf+qp, but for si).")
+             "turns past a neighbour in its way instead of waiting (default: on for the "
+             "learned kinds, gcbf+, gcbf+qp and gcbf+shield, but for si).")
 
 
 def refine_steps(refine: int | None, planner: str) -> int:
