@@ -7,11 +7,11 @@ its straight path to the goal moving away from the obstacle and no other agent w
 stood still for 600 steps, because the policy's output cancelled the nominal action
 (bench/notes/2026-12-24-gcbf-shield.md). So where the learned action is shorter than
 `stall_share` of the nominal one (by default: shorter than it), and the agent is not at its
-goal, the nominal action stands in for it. The nominal action is blind to others, and switching controllers from step to step
-breaks both one's and the other's invariance (tried without a shield: agents were pushed
-inside obstacles), so every agent's action then passes cbf-qp's filter
-(CbfQpController.filter): the hand-designed barriers to neighbours and LiDAR hits, whichever
-of the two actions it started from.
+goal, the nominal action stands in for it. The nominal action is blind to others, and
+switching controllers from step to step breaks both one's and the other's invariance (tried
+without a shield: agents were pushed inside obstacles), so every agent's action then passes
+cbf-qp's filter (CbfQpController.filter): the hand-designed barriers to neighbours and LiDAR
+hits, whichever of the two actions it started from.
 """
 
 from __future__ import annotations
