@@ -122,8 +122,8 @@ def test_yielding_finished_agents_are_the_default_and_resume_refuses_another_set
     result = invoke(*base, *gcbf, "--out", out)
     assert result.exit_code == 0, result.output
     rows = read_episodes(out / "episodes.csv")
-    # and the learned controller filtered by its CBF
-    assert [(r.finished_agents, r.controller) for r in rows] == [("yield", "gcbf+qp")]
+    # and the learned controller behind the shield
+    assert [(r.finished_agents, r.controller) for r in rows] == [("yield", "gcbf+shield")]
     assert [r.detour for r in rows] == ["obstacles"]  # si's default: round obstacles only
     before = (out / "episodes.csv").read_text()
     for other in ([*gcbf, "--finished-agents", "stop"],

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mastl_cli.control import default_learned, resolve_controller
+from mastl_cli.control import resolve_controller
 from mastl_cli.control.cbf_qp import CbfQpController
 from mastl_cli.control.detour import Detouring
 from mastl_cli.control.shield import ShieldConfig, ShieldedController, stalled_by_policy
@@ -100,14 +100,18 @@ def test_the_filter_keeps_a_policy_driving_into_a_wall_out_of_it():
     assert float(np.min(unshielded)) < 0
 
 
-def test_di_defaults_to_the_shield_and_the_kind_is_wired_to_the_shipped_checkpoint():
-    assert default_learned(DI) == default_learned(get_env("dubins")) == "gcbf+shield"
-    assert default_learned(get_env("si")) == "gcbf+qp"
-    controller, weights, kind = resolve_controller(None, DI)
+@pytest.mark.parametrize("env_name", ["si", "di", "dubins"])
+def test_every_env_defaults_to_the_shield_wired_to_its_shipped_checkpoint(env_name):
+    controller, weights, kind = resolve_controller(None, get_env(env_name))
     assert kind == "gcbf+shield" and weights is not None
     assert isinstance(controller, Detouring) and controller.name == "gcbf+shield"
     assert isinstance(controller.inner, ShieldedController)
     assert controller.inner.learned.name == "gcbf+qp"
+    # si detours round obstacles only (control.OBSTACLES_ONLY_DETOUR)
+    assert (controller.config.agent_clearance is None) == (env_name == "si")
+
+
+def test_the_shield_is_wired_to_the_shipped_checkpoint_without_the_detour():
     plain, _, _ = resolve_controller("gcbf+shield", DI, detour=False)
     assert isinstance(plain, ShieldedController)
     hash(plain)  # static under jit

@@ -76,7 +76,7 @@ def eval_command(
     separate: bool = separate_planners_option(),
 ):
     """Run every combination of spec, N and planner over the same seeds with the GCBF+
-    controller behind a shield (gcbf+shield; for si gcbf+qp; or --controller), write
+    controller behind a shield (gcbf+shield, or --controller), write
     DIR/episodes.csv (a row per episode and planner) and
     DIR/summary.csv (mean, median and std per cell), print the comparison beside the paper's
     published numbers, and draw bar charts with error bars.
@@ -101,7 +101,7 @@ def eval_command(
                          "and --time-limit > 0")
     from mastl_cli.cli.interrupts import stop_on_signals
     from mastl_cli.cli.progress import progress_bar
-    from mastl_cli.control import default_learned, detour_words, resolve_controller
+    from mastl_cli.control import DEFAULT_LEARNED, detour_words, resolve_controller
     from mastl_cli.dsl import load_spec
     from mastl_cli.dsl.team import agent_specs, team_text
     from mastl_cli.envs import get_env
@@ -157,7 +157,7 @@ def eval_command(
     team_texts = {key: team_text(assigned) for key, assigned in compositions.items()}
     part, parts = parse_shard(shard) if shard else (1, 1)
     controller, weights, controller_kind = resolve_controller(
-        controller_name or default_learned(env), env, controller_checkpoint, detour, detour_agents)
+        controller_name or DEFAULT_LEARNED, env, controller_checkpoint, detour, detour_agents)
     detour_settings = detour_words(env, controller_kind, detour, detour_agents)
     episodes_path, summary_path = out / "episodes.csv", out / "summary.csv"
     if episodes_path.exists() and not resume:

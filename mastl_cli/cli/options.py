@@ -41,14 +41,14 @@ def separate_planners_option():
 
 
 def controller_option(followed: str):
-    """--controller of the closed-loop commands (None: the env's learned default where a
-    GCBF+ checkpoint exists, control.default_learned)."""
+    """--controller of the closed-loop commands (None: control.DEFAULT_LEARNED where a GCBF+
+    checkpoint exists)."""
     return typer.Option(
         None, "--controller", metavar="KIND",
         help=f"Controller that follows the {followed}: gcbf+shield (gcbf+qp's action, or the "
              "nominal one where the policy's is shorter, through cbf-qp's barrier filter; the "
-             "default for di and dubins), gcbf+qp (the GCBF+ policy filtered by its learned "
-             "CBF; si's default), gcbf+ (the paper's: the policy alone), cbf-qp or nominal.")
+             "default), gcbf+qp (the GCBF+ policy filtered by its learned CBF), gcbf+ (the "
+             "paper's: the policy alone), cbf-qp or nominal.")
 
 
 def detour_option():

@@ -32,24 +32,18 @@ from mastl_cli.errors import MastlError
 
 CONTROLLERS = ("nominal", "cbf-qp", "gcbf+", "gcbf+qp", "gcbf+shield")
 LEARNED = ("gcbf+", "gcbf+qp", "gcbf+shield")
-# the default: the GCBF+ policy filtered by its own learned CBF. Under it the shipped planners'
-# 30-seed DubinsCar table rose from 94.7 to 96.2 % (GNN-ODE) and 92.2 to 95.4 % (ODE), safety
-# >= 97.5 % in every cell; gcbf+ (the paper's) stays a --controller away
-# (bench/notes/2026-12-18-gcbfqp-default-planners.md)
-DEFAULT_LEARNED = "gcbf+qp"
-# envs whose learned default is gcbf+shield instead: the double integrator's GCBF+ stalls
-# among obstacles where its way is open, and under the shield the car's tables rise too (the
-# single integrator's did not move: its agents deadlock behind obstacles, stall or not;
-# bench/notes/2026-12-24-gcbf-shield.md)
-SHIELDED_BY_DEFAULT = frozenset({"di", "dubins"})
+# the default: the GCBF+ policy filtered by its own learned CBF (gcbf+qp), the nominal action
+# standing in wherever the learned one stalls, every action through cbf-qp's barrier filter
+# (control.shield). Under it the paper's DoubleIntegrator table with 8 obstacles rose from 82.4
+# to 94.3 % (GNN-ODE, 10 seeds), the car's from 95.2 to 97.3 %, and on three held-out specs with
+# 8 obstacles (N = 8 / 32) di 75.8 / 59.7 -> 84.6 / 73.5 %, the car 91.3 / 73.3 -> 94.6 / 86.2,
+# si 74.6 / 66.2 -> 77.5 / 70.9 (si's appendix tables did not move: 91.0 % with obstacles either
+# way); safety >= 98.8 % in every cell (bench/notes/2026-12-24-gcbf-shield.md). gcbf+ (the
+# paper's) and gcbf+qp stay a --controller away
+DEFAULT_LEARNED = "gcbf+shield"
 DETOUR_BY_DEFAULT = frozenset({"dubins", "si", "di"})
 # envs whose learned kinds detour round obstacles only by default (see the module's text)
 OBSTACLES_ONLY_DETOUR = frozenset({"si"})
-
-
-def default_learned(env: Env) -> str:
-    """The learned kind that runs where none is named."""
-    return "gcbf+shield" if env.name in SHIELDED_BY_DEFAULT else DEFAULT_LEARNED
 
 
 def detour_default(env: Env) -> bool:
@@ -111,7 +105,7 @@ def resolve_controller(kind: str | None, env: Env, checkpoint: Path | None = Non
     """(controller, weights, kind) for a CLI's --controller, --controller-checkpoint and
     --detour/--no-detour and --detour-agents/--no-detour-agents.
 
-    No kind: the env's learned default (default_learned) where a checkpoint is given or a
+    No kind: DEFAULT_LEARNED where a checkpoint is given or a
     finished one is shipped for the env, else nominal. detour None: the env's default
     (detour_default). The nominal controller is never detoured: it is the baseline blind to
     everything.
@@ -120,7 +114,7 @@ def resolve_controller(kind: str | None, env: Env, checkpoint: Path | None = Non
 
     shipped = shipped_controller_dir(env.name)
     if kind is None:
-        kind = (default_learned(env) if checkpoint is not None or training_finished(shipped)
+        kind = (DEFAULT_LEARNED if checkpoint is not None or training_finished(shipped)
                 else "nominal")
     if kind not in LEARNED:
         if checkpoint is not None:
@@ -142,5 +136,5 @@ def resolve_controller(kind: str | None, env: Env, checkpoint: Path | None = Non
 
 
 __all__ = ["AGENT_CLEARANCE", "CONTROLLERS", "DEFAULT_LEARNED", "NominalController",
-           "default_learned", "detour_default", "detour_words", "for_rollouts", "get_controller",
+           "detour_default", "detour_words", "for_rollouts", "get_controller",
            "resolve_controller"]
