@@ -114,6 +114,31 @@ def test_solve_box_qp_ignores_masked_rows_and_takes_leading_batch_axes():
                                atol=1e-5)
 
 
+def solve_batched(problems, iterations=20):
+    """The problems as one call's leading batch axis (as the closed loop calls it, [N, A]);
+    they share the slack weight of the first."""
+    u_ref, G, b, mask, lower, upper, weights = (np.stack(column) for column in zip(*problems))
+    as_f32 = [jnp.asarray(x, jnp.float32) for x in (u_ref, G, b)]
+    return np.asarray(jax.jit(solve_box_qp, static_argnums=(6, 7))(
+        *as_f32, jnp.asarray(mask), jnp.asarray(lower, jnp.float32),
+        jnp.asarray(upper, jnp.float32), float(weights[0]), iterations))
+
+
+def test_a_batch_stops_only_when_every_problem_has_settled():
+    # the loop ends at the batch's first step that moves nothing: problems that settle at once
+    # (u_ref feasible) beside ones that need many steps must each get what they get alone
+    hard = [problem[:6] + (1e4,) for problem in random_problems(3, 8)]
+    easy = [(np.zeros(2), np.zeros((MAX_ROWS, 2)), np.ones(MAX_ROWS), np.ones(MAX_ROWS, bool),
+             -np.ones(2), np.ones(2), 1e4)] * 8
+    mixed = solve_batched([problem for pair in zip(easy, hard) for problem in pair])
+    alone = np.concatenate([solve_batched([problem]) for problem in hard])
+    # (to float32 roundoff: XLA vectorises a batch of one differently)
+    np.testing.assert_allclose(mixed[1::2], alone, rtol=1e-6, atol=1e-7)
+    np.testing.assert_array_equal(mixed[0::2], 0.0)
+    # and stopping early returns what the full budget of steps returns
+    np.testing.assert_array_equal(solve_batched(hard, 20), solve_batched(hard, 60))
+
+
 def test_solve_box_qp_returns_u_ref_when_it_is_feasible_and_inside_the_box():
     u_ref = jnp.array([0.3, -0.2])
     G = jnp.array([[1.0, 0.0], [0.0, 1.0]])

@@ -99,4 +99,18 @@ def solve_box_qp(u_ref: Array, G: Array, b: Array, mask: Array, lower, upper,
         best = jnp.argmin(objective(candidates), axis=-1)
         return jnp.take_along_axis(candidates, best[..., None, None], axis=-2)[..., 0, :]
 
-    return jax.lax.fori_loop(0, iterations, newton_step, jnp.clip(u_ref, lower, upper))
+    # A step that moves no variable of any problem leaves every u at a fixed point of the
+    # deterministic step, so stopping there returns what all `iterations` steps would; in the
+    # closed loop most agents' rows are slack and the batch settles in a few steps.
+    def unsettled(carry) -> Array:
+        step, _, moved = carry
+        return (step < iterations) & moved
+
+    def advance(carry):
+        step, u, _ = carry
+        updated = newton_step(step, u)
+        return step + 1, updated, jnp.any(updated != u)
+
+    start = jnp.clip(u_ref, lower, upper)
+    _, u, _ = jax.lax.while_loop(unsettled, advance, (0, start, jnp.asarray(True)))
+    return u
