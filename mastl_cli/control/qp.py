@@ -54,13 +54,15 @@ def solve_box_qp(u_ref: Array, G: Array, b: Array, mask: Array, lower, upper,
     u_ref [..., A], G [..., C, A], b and mask [..., C]; lower / upper broadcast against u_ref
     (lower <= upper). Meant for a few variables (A x A solves) and tens of constraints.
 
-    Each of the `iterations` steps is a projected Newton step on f (module docstring): the
+    Each of up to `iterations` steps is a projected Newton step on f (module docstring): the
     variables at a bound whose gradient pushes outward stay fixed, the others take the Newton
     step of the quadratic piece of f at u (the rows with G u + b < 0). Points along it and
     along the steepest-descent direction, at halving lengths and projected onto the box, are
     compared with u, and the lowest f wins: f never increases, the steepest-descent candidates
     keep it decreasing where the projected Newton arc does not, and once the violated rows and
     the bound variables are those of the optimum the full Newton step lands on it exactly.
+    The steps stop early once one moves no problem's u. Not differentiable (a while loop):
+    for run-time filters.
     """
     G = jnp.where(mask[..., None], G, 0.0)
     b = jnp.where(mask, b, 0.0)
@@ -78,7 +80,7 @@ def solve_box_qp(u_ref: Array, G: Array, b: Array, mask: Array, lower, upper,
         return (jnp.sum((points - u_ref[..., None, :]) ** 2, axis=-1)
                 + slack_weight * jnp.sum(shortfall(points) ** 2, axis=-1))
 
-    def newton_step(_, u: Array) -> Array:
+    def newton_step(u: Array) -> Array:
         short = shortfall(u[..., None, :])[..., 0, :]
         gradient = 2 * (u - u_ref) - 2 * slack_weight * jnp.einsum("...ca,...c->...a", G, short)
         violated = (short > 0).astype(u.dtype)
@@ -108,7 +110,7 @@ def solve_box_qp(u_ref: Array, G: Array, b: Array, mask: Array, lower, upper,
 
     def advance(carry):
         step, u, _ = carry
-        updated = newton_step(step, u)
+        updated = newton_step(u)
         return step + 1, updated, jnp.any(updated != u)
 
     start = jnp.clip(u_ref, lower, upper)
