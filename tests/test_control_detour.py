@@ -72,6 +72,9 @@ def reference_detour(position, goal, obstacles, config, sensing_radius):
         return best
 
     allowed = min(config.clearance, gap(position) - 0.01)
+    step = config.straight_gap_step
+    straight_allowed = allowed if step is None else min(
+        config.clearance, math.floor((gap(position) - 0.01) / step) * step)
     to_goal = goal - position
     distance = np.linalg.norm(to_goal)
     reach = min(distance, sensing_radius)
@@ -82,7 +85,8 @@ def reference_detour(position, goal, obstacles, config, sensing_radius):
         direction = np.array([math.cos(angle), math.sin(angle)])
         points = [position + reach * (j + 1) / config.samples * direction
                   for j in range(config.samples)]
-        clear.append((min(gap(p) for p in points) > allowed, direction))
+        cap = straight_allowed if turn == 0.0 else allowed
+        clear.append((min(gap(p) for p in points) > cap, direction))
     if clear[0][0] or not any(ok for ok, _ in clear):
         return goal
     direction = next(d for ok, d in clear if ok)
@@ -90,8 +94,9 @@ def reference_detour(position, goal, obstacles, config, sensing_radius):
 
 
 @pytest.mark.slow
-def test_matches_a_brute_force_reference_on_random_scenes():
-    config = DetourConfig()
+@pytest.mark.parametrize("step", [0.05, None])
+def test_matches_a_brute_force_reference_on_random_scenes(step):
+    config = DetourConfig(straight_gap_step=step)
     turned = 0
     for seed in range(20):
         key = jax.random.PRNGKey(seed)
@@ -112,6 +117,27 @@ def test_matches_a_brute_force_reference_on_random_scenes():
 
 # jitted (each layout compiles once): eager, the op-by-op dispatch took 16 s of the suite
 jitted_detour_goals = jax.jit(detour_goals, static_argnames=("params", "config"))
+
+
+def straight_path_blocked(own_gap, ahead_gap, config):
+    """Whether the detour turns an agent at the origin heading for (2, 0) over a long wall
+    own_gap below it, with a box ahead whose underside leaves the path ahead_gap clear."""
+    walls = Obstacles(jnp.array([[0.0, -own_gap - 0.1], [0.45, ahead_gap + 0.1]], jnp.float32),
+                      jnp.array([[1.0, 0.1], [0.15, 0.1]], jnp.float32), jnp.zeros(2))
+    state = state_of([[0.0, 0.0]], [[2.0, 0.0]], walls)
+    return not np.allclose(np.asarray(jitted_detour_goals(state, PARAMS, config))[0], [2.0, 0.0])
+
+
+@pytest.mark.parametrize("ahead_gap, blocked", [(0.12, False), (0.09, True)])
+def test_the_straight_verdict_holds_while_the_own_gap_moves_within_a_step(ahead_gap, blocked):
+    # the agent slides over the wall at gaps 0.115-0.155 m, one 0.05 m step of gap - 0.01: the
+    # verdict stays; capped by the exact own gap it flips at 0.13 m, the two-step cycle
+    config = DetourConfig()
+    verdicts = [straight_path_blocked(own, ahead_gap, config)
+                for own in np.linspace(0.115, 0.155, 9)]
+    assert verdicts == [blocked] * len(verdicts)
+    exact = dataclasses.replace(config, straight_gap_step=None)
+    assert [straight_path_blocked(own, 0.12, exact) for own in (0.125, 0.145)] == [False, True]
 
 
 def test_obstacle_grid_gives_the_dense_detour_goals():

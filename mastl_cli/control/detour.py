@@ -70,6 +70,14 @@ class DetourConfig:
     # other only for a while, unless a crowd stands still: see bench/notes)
     agent_clearance: float | None = None
     nearby_agents: int = 8  # the nearest agents checked, within reach of the path
+    # metres: for the straight path, the agent's own gap is rounded down to a multiple of this
+    # before it caps the allowed gap. Followed exactly, the cap moves with every centimetre the
+    # agent moves: 2 cm along a turn, nearer the obstacle, the straight path passed, and the
+    # step back to the goal blocked it again, a two-step cycle (si loop N = 8: 7 of 11
+    # unfinished agents). Rounded, the GNN-ODE Obs Y tables went si 91.0 -> 91.8 %, di 94.3 ->
+    # 94.7, dubins 97.3 -> 97.3 (bench/notes/2026-12-24-detour-memory.md). The turns keep the
+    # exact cap. None: no rounding.
+    straight_gap_step: float | None = 0.05
 
 
 def _nearest_agent_gaps(position: Array, points: Array, params: WorldParams,
@@ -143,6 +151,11 @@ def detour_goals(state: EnvState, params: WorldParams,
     own_nearest = jnp.min(own_gap, axis=-1, initial=jnp.inf)
     allowed = jnp.minimum(config.clearance, own_nearest - _SAMPLING_SLACK)
     clear = jnp.min(nearest, axis=-1) > allowed[:, None]  # [N, K]
+    if config.straight_gap_step is not None:
+        step = config.straight_gap_step
+        rounded = jnp.floor((own_nearest - _SAMPLING_SLACK) / step) * step
+        clear = clear.at[:, 0].set(jnp.min(nearest[:, 0], axis=-1)
+                                   > jnp.minimum(config.clearance, rounded))
     if config.agent_clearance is not None:
         agent_gaps, own_agent_gap = _nearest_agent_gaps(position, flat, params, config)
         allowed = jnp.minimum(config.agent_clearance, own_agent_gap - _SAMPLING_SLACK)
