@@ -124,7 +124,7 @@ def test_yielding_finished_agents_are_the_default_and_resume_refuses_another_set
     rows = read_episodes(out / "episodes.csv")
     # and the learned controller behind the shield
     assert [(r.finished_agents, r.controller) for r in rows] == [("yield", "gcbf+shield")]
-    assert [r.detour for r in rows] == ["obstacles"]  # si's default: round obstacles only
+    assert [r.detour for r in rows] == ["obstacles+agents"]  # the learned kinds' default
     before = (out / "episodes.csv").read_text()
     for other in ([*gcbf, "--finished-agents", "stop"],
                   ["--controller", "nominal", "--finished-agents", "yield"],

@@ -216,11 +216,11 @@ def test_learned_kinds_detour_round_agents_by_default_and_others_when_asked(tmp_
     assert _with_detour(GcbfController(car), car, None, False).config.agent_clearance is None
     assert isinstance(_with_detour(GcbfController(get_env("di")), get_env("di"), False),
                       GcbfController)  # no detour, so no agents either
-    single = get_env("si")  # its GCBF+ stalls at obstacles: it detours, round them only
+    single = get_env("si")  # gated by its action's velocity, it detours round agents too
     detoured = _with_detour(GcbfController(single), single, None)
-    assert isinstance(detoured, Detouring) and detoured.config.agent_clearance is None
-    assert _with_detour(GcbfController(single), single, None, True).config.agent_clearance == (
-        AGENT_CLEARANCE)
+    assert isinstance(detoured, Detouring) and detoured.config.agent_clearance == AGENT_CLEARANCE
+    assert _with_detour(GcbfController(single), single, None, False).config.agent_clearance is (
+        None)
     with pytest.raises(MastlError, match="leave out --no-detour"):
         get_controller("cbf-qp", car, detour=False, detour_agents=True)
 
@@ -237,8 +237,8 @@ def test_detour_words_say_what_a_run_detours_round_whatever_the_defaults():
         assert detour_words(env, "gcbf+qp", None, False) == "obstacles"
         assert detour_words(env, "cbf-qp", None, None) == "obstacles"  # agents: learned only
         assert detour_words(env, "cbf-qp", None, True) == "obstacles+agents"
-    assert detour_words(single, "gcbf+qp", None, None) == "obstacles"  # round obstacles only
-    assert detour_words(single, "gcbf+qp", None, True) == "obstacles+agents"
+    assert detour_words(single, "gcbf+qp", None, None) == "obstacles+agents"
+    assert detour_words(single, "gcbf+qp", None, False) == "obstacles"
     assert detour_words(car, "nominal", None, None) == "off"  # never detoured
     # eval's resume check compares these words, so a detoured run is not resumed as a plain one
     assert run_settings(8, "gcbf+qp", "yield", 50, "", "obstacles") != run_settings(
@@ -280,6 +280,45 @@ def test_only_stalled_or_sliding_agents_are_detoured():
     goals = recorder.seen[0]
     np.testing.assert_allclose(goals[0], [2.0, 0.0])
     assert goals[1][1] > 0.2 and goals[2][1] > 0.2  # turned left
+
+
+@dataclass(frozen=True)
+class FixedActions:
+    """A controller that records the goals it is asked to reach and always acts the same."""
+
+    env: object
+    actions: tuple
+    seen: list = dataclasses.field(default_factory=list, compare=False, hash=False)
+    name: str = "fixed"
+
+    def __call__(self, weights, state, params):
+        self.seen.append(np.asarray(state.goals))
+        return jnp.asarray(self.actions, jnp.float32)
+
+
+def test_a_single_integrator_is_stalled_by_what_its_controller_does():
+    # no velocity in its state: the one its controller's action gives (asked first, at the
+    # agent's own goal) gates the turn, as di's and the car's state velocity does
+    env = get_env("si")
+    wall = box((0.6, 0.0), (0.1, 0.4))
+    agents = [[0.0, 0.0], [0.0, 0.0], [0.4, 0.0], [0.4, 3.0]]
+    actions = ((0.5, 0.0),    # approaching its goal: left alone
+               (0.0, 0.01),   # stalled: detoured
+               (0.0, 0.3),    # 0.1 m from the wall, sliding along it: detoured
+               (0.0, 0.0))    # stalled with its way clear: nothing to detour
+    goals = [[2.0, 0.0]] * 3 + [[2.0, 3.0]]
+    controller = FixedActions(env, actions)
+    Detouring(controller)(None, state_of(agents, goals, wall), env.params)
+    asked, followed = controller.seen
+    np.testing.assert_array_equal(asked, np.asarray(goals, np.float32))
+    np.testing.assert_allclose(followed[[0, 3]], [[2.0, 0.0], [2.0, 3.0]])
+    assert followed[1][1] > 0.2 and followed[2][1] > 0.2  # turned left
+    # without a stall speed every blocked agent is turned, and the controller asked once
+    ungated = FixedActions(env, actions)
+    Detouring(ungated, DetourConfig(stall_speed=None))(None, state_of(agents, goals, wall),
+                                                       env.params)
+    (only,) = ungated.seen
+    assert only[0][1] > 0.2
 
 
 def test_an_agent_in_the_way_blocks_the_path_only_when_agents_are_asked_for():

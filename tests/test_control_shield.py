@@ -107,8 +107,7 @@ def test_every_env_defaults_to_the_shield_wired_to_its_shipped_checkpoint(env_na
     assert isinstance(controller, Detouring) and controller.name == "gcbf+shield"
     assert isinstance(controller.inner, ShieldedController)
     assert controller.inner.learned.name == "gcbf+qp"
-    # si detours round obstacles only (control.OBSTACLES_ONLY_DETOUR)
-    assert (controller.config.agent_clearance is None) == (env_name == "si")
+    assert controller.config.agent_clearance is not None  # round agents too
 
 
 def test_the_shield_is_wired_to_the_shipped_checkpoint_without_the_detour():

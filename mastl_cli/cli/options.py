@@ -61,12 +61,12 @@ def detour_option():
 
 def detour_agents_option():
     """--detour-agents/--no-detour-agents of the closed-loop commands (None: on for the
-    learned controllers where the detour is on, but for si: control.OBSTACLES_ONLY_DETOUR)."""
+    learned controllers where the detour is on)."""
     return typer.Option(
         None, "--detour-agents/--no-detour-agents",
         help="With the detour, treat other agents as blockers too, so that a stalled agent "
              "turns past a neighbour in its way instead of waiting (default: on for the "
-             "learned kinds, gcbf+, gcbf+qp and gcbf+shield, but for si).")
+             "learned kinds, gcbf+, gcbf+qp and gcbf+shield).")
 
 
 def refine_steps(refine: int | None, planner: str) -> int:

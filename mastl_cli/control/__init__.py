@@ -16,10 +16,12 @@ success the same, deadlocks 0.14-0.17 to 0.02-0.05; bench/notes/2026-12-24-di-de
 Its first GCBF+ had slid past obstacles by itself and lost with the detour (0.93 to 0.89).
 For the learned kinds the detour also treats other agents as blockers (`detour_agents`): a
 learned CBF keeps a stalled agent about four radii from its neighbours, and in the crowd test
-(goals in the paper's regions) that deadlock is most of what GCBF+ loses (bench/notes). Not
-for the single integrator: it has no velocity, so the detour counts it stalled whenever its
-path is blocked, and agents waiting behind a crowd at their waypoint were turned away from it
-for good (bench/notes/2026-12-18-si-controller.md).
+(goals in the paper's regions) that deadlock is most of what GCBF+ loses (bench/notes). The
+single integrator has no velocity in its state, so the detour reads the one its controller's
+action gives: without it every agent whose path was blocked counted as stalled, and agents
+waiting behind a crowd at their waypoint were turned away from it for good
+(bench/notes/2026-12-18-si-controller.md); with it, si's Obs Y loop N = 32 went 0.747 ->
+0.919 (bench/notes/2026-12-25-si-crowd-jams.md).
 """
 
 from pathlib import Path
@@ -42,8 +44,6 @@ LEARNED = ("gcbf+", "gcbf+qp", "gcbf+shield")
 # paper's) and gcbf+qp stay a --controller away
 DEFAULT_LEARNED = "gcbf+shield"
 DETOUR_BY_DEFAULT = frozenset({"dubins", "si", "di"})
-# envs whose learned kinds detour round obstacles only by default (see the module's text)
-OBSTACLES_ONLY_DETOUR = frozenset({"si"})
 
 
 def detour_default(env: Env) -> bool:
@@ -58,10 +58,9 @@ AGENT_CLEARANCE = DETOUR_AGENT_CLEARANCE
 def _detour_choice(env: Env, kind: str, detour: bool | None, detour_agents: bool | None
                    ) -> tuple[bool, bool]:
     """(detour, detour_agents) as asked, None meaning the default: the env's for the detour;
-    for the agents, on for the learned kinds where the detour is on, but for the envs of
-    OBSTACLES_ONLY_DETOUR."""
+    for the agents, on for the learned kinds where the detour is on."""
     wanted = detour_default(env) if detour is None else detour
-    agents_default = wanted and kind in LEARNED and env.name not in OBSTACLES_ONLY_DETOUR
+    agents_default = wanted and kind in LEARNED
     return wanted, agents_default if detour_agents is None else detour_agents
 
 

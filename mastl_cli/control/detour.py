@@ -56,8 +56,10 @@ class DetourConfig:
     # approaching their goal slower than this (sliding along it): a moving agent gets past by
     # itself, and turning it anyway lengthened DI paths (finish at N = 32: 0.82 without a
     # detour, 0.73 detouring every agent, 0.75 gated). Gating on speed alone made an agent
-    # sliding along a wall lose its detour and swing back. None: every agent. An env without
-    # a velocity in its state (the single integrator) is always treated as stalled.
+    # sliding along a wall lose its detour and swing back. None: every agent. For an env
+    # without a velocity in its state (the single integrator) Detouring passes the velocity
+    # its controller's action would give; detour_goals without one treats every agent as
+    # stalled.
     stall_speed: float | None = 0.05
     # obstacles checked per agent, the nearest: a path point lies within the sensing radius,
     # so only obstacles within sensing radius + clearance (0.7 m) of the agent can block it;
@@ -97,11 +99,15 @@ def _nearest_agent_gaps(position: Array, points: Array, params: WorldParams,
 
 
 def detour_goals(state: EnvState, params: WorldParams,
-                 config: DetourConfig = DetourConfig(), velocity: Array | None = None) -> Array:
+                 config: DetourConfig = DetourConfig(), velocity: Array | None = None,
+                 pressed_stalls: bool = False) -> Array:
     """Goals [N, 2]: each agent's own where its straight path is clear, no turn is, or (by
     `velocity` [N, 2]) it is neither stalled nor sliding along an obstacle (see stall_speed);
     else a sub-goal one look-ahead (the sensing radius, or the goal's distance if nearer)
-    away along the first clear turn."""
+    away along the first clear turn. With `pressed_stalls`, an agent nearer an obstacle than
+    `clearance` counts as stalled whatever its velocity: for a velocity read from this step's
+    action, not from momentum, whose slide along a wall ends where the slide and the turn
+    cancel (the single integrator under cbf-qp stopped 0.08 m from a wall's end)."""
     position = state.agents[:, :2]
     to_goal = state.goals - position
     distance = safe_norm(to_goal)
@@ -165,8 +171,9 @@ def detour_goals(state: EnvState, params: WorldParams,
     if config.stall_speed is not None and velocity is not None:
         stalled = safe_norm(velocity) < config.stall_speed
         # sliding along an obstacle it is pressed against, without getting nearer its goal
-        sliding = (dot(velocity, ahead) < config.stall_speed) & (
-            own_nearest < config.clearance)
+        pressed = own_nearest < config.clearance
+        sliding = pressed if pressed_stalls else (
+            dot(velocity, ahead) < config.stall_speed) & pressed
         turn = turn & (stalled | sliding)
     chosen = jnp.take_along_axis(directions, first_clear[:, None, None], axis=1)[:, 0]
     sub_goal = position + reach[:, None] * chosen
@@ -201,9 +208,19 @@ class Detouring:
 
     def __call__(self, weights, state: EnvState, params: WorldParams) -> Array:
         # every env's edge features are [x, y] or [x, y, vx, vy] (mastl_cli.envs)
-        embedding = self.inner.env.edge_embedding(state.agents)
-        velocity = embedding[:, 2:4] if embedding.shape[1] >= 4 else None
-        goals = detour_goals(state, params, self.config, velocity)
+        env = self.inner.env
+        embedding = env.edge_embedding(state.agents)
+        from_action = embedding.shape[1] < 4 and self.config.stall_speed is not None
+        if from_action:
+            # no velocity in the state (the single integrator): the one the controller's
+            # action toward the agent's own goal gives, so that an agent whose path is blocked
+            # but who still moves is not turned (a second controller evaluation per step)
+            action = self.inner(weights, state, params)
+            velocity = (env.dynamics(state.agents, action, params)[:, :2]
+                        - state.agents[:, :2]) / params.dt
+        else:
+            velocity = embedding[:, 2:4] if embedding.shape[1] >= 4 else None
+        goals = detour_goals(state, params, self.config, velocity, pressed_stalls=from_action)
         return self.inner(weights, state._replace(goals=goals), params)
 
 
