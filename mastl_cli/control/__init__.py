@@ -21,7 +21,7 @@ single integrator has no velocity in its state, so the detour reads the one its 
 action gives: without it every agent whose path was blocked counted as stalled, and agents
 waiting behind a crowd at their waypoint were turned away from it for good
 (bench/notes/2026-12-18-si-controller.md); with it, si's Obs Y loop N = 32 went 0.747 ->
-0.919 (bench/notes/2026-12-25-si-crowd-jams.md).
+0.941, where whole crowds had jammed against obstacles (bench/notes/2026-12-24-si-crowd-jams.md).
 """
 
 from pathlib import Path
