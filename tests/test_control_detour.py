@@ -298,27 +298,26 @@ class FixedActions:
 
 def test_a_single_integrator_is_stalled_by_what_its_controller_does():
     # no velocity in its state: the one its controller's action gives (asked first, at the
-    # agent's own goal) gates the turn, as di's and the car's state velocity does
+    # agent's own goal) gates the turns that agents cause; an obstacle turns it whatever it does
     env = get_env("si")
-    wall = box((0.6, 0.0), (0.1, 0.4))
-    agents = [[0.0, 0.0], [0.0, 0.0], [0.4, 0.0], [0.4, 3.0]]
-    actions = ((0.5, 0.0),    # approaching its goal: left alone
-               (0.0, 0.01),   # stalled: detoured
-               (0.0, 0.3),    # 0.1 m from the wall, sliding along it: detoured
-               (0.0, 0.0))    # stalled with its way clear: nothing to detour
-    goals = [[2.0, 0.0]] * 3 + [[2.0, 3.0]]
+    config = DetourConfig(agent_clearance=0.1)
+    wall = box((0.6, 3.0), (0.1, 0.4))  # 0.5 m ahead of the agent at (0, 3)
+    # 0 and 1 each with an agent parked 0.2 m ahead (the path touches it), 0 moving, 1 stalled
+    agents = [[1.0, 1.0], [1.0, 2.0], [1.2, 1.0], [1.2, 2.0], [0.0, 3.0]]
+    goals = [[2.0, 1.0], [2.0, 2.0], [1.2, 1.0], [1.2, 2.0], [2.0, 3.0]]
+    actions = ((0.5, 0.0), (0.0, 0.01), (0.0, 0.0), (0.0, 0.0), (0.5, 0.0))
     controller = FixedActions(env, actions)
-    Detouring(controller)(None, state_of(agents, goals, wall), env.params)
+    Detouring(controller, config)(None, state_of(agents, goals, wall), env.params)
     asked, followed = controller.seen
     np.testing.assert_array_equal(asked, np.asarray(goals, np.float32))
-    np.testing.assert_allclose(followed[[0, 3]], [[2.0, 0.0], [2.0, 3.0]])
-    assert followed[1][1] > 0.2 and followed[2][1] > 0.2  # turned left
+    np.testing.assert_allclose(followed[[0, 2, 3]], [[2.0, 1.0], [1.2, 1.0], [1.2, 2.0]])
+    assert followed[1][1] > 2.2 and followed[4][1] > 3.2  # turned left, 4 though it moves
     # without a stall speed every blocked agent is turned, and the controller asked once
     ungated = FixedActions(env, actions)
-    Detouring(ungated, DetourConfig(stall_speed=None))(None, state_of(agents, goals, wall),
-                                                       env.params)
+    Detouring(ungated, DetourConfig(agent_clearance=0.1, stall_speed=None))(
+        None, state_of(agents, goals, wall), env.params)
     (only,) = ungated.seen
-    assert only[0][1] > 0.2
+    assert only[0][1] > 1.2
 
 
 def test_an_agent_in_the_way_blocks_the_path_only_when_agents_are_asked_for():

@@ -17,11 +17,13 @@ Its first GCBF+ had slid past obstacles by itself and lost with the detour (0.93
 For the learned kinds the detour also treats other agents as blockers (`detour_agents`): a
 learned CBF keeps a stalled agent about four radii from its neighbours, and in the crowd test
 (goals in the paper's regions) that deadlock is most of what GCBF+ loses (bench/notes). The
-single integrator has no velocity in its state, so the detour reads the one its controller's
-action gives: without it every agent whose path was blocked counted as stalled, and agents
-waiting behind a crowd at their waypoint were turned away from it for good
-(bench/notes/2026-12-18-si-controller.md); with it, si's Obs Y loop N = 32 went 0.747 ->
-0.941, where whole crowds had jammed against obstacles (bench/notes/2026-12-24-si-crowd-jams.md).
+single integrator has no velocity in its state, so for the turns that agents cause the
+detour reads the one its controller's action gives: without it every agent whose path was
+blocked counted as stalled, and agents waiting behind a crowd at their waypoint were turned
+away from it for good (bench/notes/2026-12-18-si-controller.md); with it, si's Obs Y loop
+N = 32 went 0.747 -> 0.909, where whole crowds had jammed against obstacles. Obstacles still
+turn a single integrator whenever they block it: gating those turns too cost it at scale
+(bench/notes/2026-12-24-si-crowd-jams.md).
 """
 
 from pathlib import Path

@@ -100,14 +100,16 @@ def _nearest_agent_gaps(position: Array, points: Array, params: WorldParams,
 
 def detour_goals(state: EnvState, params: WorldParams,
                  config: DetourConfig = DetourConfig(), velocity: Array | None = None,
-                 pressed_stalls: bool = False) -> Array:
+                 obstacles_always: bool = False) -> Array:
     """Goals [N, 2]: each agent's own where its straight path is clear, no turn is, or (by
     `velocity` [N, 2]) it is neither stalled nor sliding along an obstacle (see stall_speed);
     else a sub-goal one look-ahead (the sensing radius, or the goal's distance if nearer)
-    away along the first clear turn. With `pressed_stalls`, an agent nearer an obstacle than
-    `clearance` counts as stalled whatever its velocity: for a velocity read from this step's
-    action, not from momentum, whose slide along a wall ends where the slide and the turn
-    cancel (the single integrator under cbf-qp stopped 0.08 m from a wall's end)."""
+    away along the first clear turn. With `obstacles_always`, an agent whose straight path an
+    obstacle blocks is turned whatever its velocity, and the velocity gates only the turns
+    that other agents cause: for a velocity read from this step's action, not from momentum.
+    Gating the obstacles' turns by it too cost the single integrator 0.916 -> 0.823 at the
+    GCBF+ paper's scale (N = 128) and 0.985 -> 0.960 in its goal-reaching test
+    (bench/notes/2026-12-24-si-crowd-jams.md)."""
     position = state.agents[:, :2]
     to_goal = state.goals - position
     distance = safe_norm(to_goal)
@@ -162,6 +164,7 @@ def detour_goals(state: EnvState, params: WorldParams,
         rounded = jnp.floor((own_nearest - _SAMPLING_SLACK) / step) * step
         clear = clear.at[:, 0].set(jnp.min(nearest[:, 0], axis=-1)
                                    > jnp.minimum(config.clearance, rounded))
+    obstacle_blocked = ~clear[:, 0]
     if config.agent_clearance is not None:
         agent_gaps, own_agent_gap = _nearest_agent_gaps(position, flat, params, config)
         allowed = jnp.minimum(config.agent_clearance, own_agent_gap - _SAMPLING_SLACK)
@@ -170,11 +173,13 @@ def detour_goals(state: EnvState, params: WorldParams,
     turn = ~clear[:, 0] & jnp.any(clear, axis=-1)
     if config.stall_speed is not None and velocity is not None:
         stalled = safe_norm(velocity) < config.stall_speed
-        # sliding along an obstacle it is pressed against, without getting nearer its goal
-        pressed = own_nearest < config.clearance
-        sliding = pressed if pressed_stalls else (
-            dot(velocity, ahead) < config.stall_speed) & pressed
-        turn = turn & (stalled | sliding)
+        if obstacles_always:
+            turn = turn & (stalled | obstacle_blocked)
+        else:
+            # sliding along an obstacle it is pressed against, without getting nearer its goal
+            sliding = (dot(velocity, ahead) < config.stall_speed) & (
+                own_nearest < config.clearance)
+            turn = turn & (stalled | sliding)
     chosen = jnp.take_along_axis(directions, first_clear[:, None, None], axis=1)[:, 0]
     sub_goal = position + reach[:, None] * chosen
     return jnp.where(turn[:, None], sub_goal, state.goals)
@@ -213,14 +218,16 @@ class Detouring:
         from_action = embedding.shape[1] < 4 and self.config.stall_speed is not None
         if from_action:
             # no velocity in the state (the single integrator): the one the controller's
-            # action toward the agent's own goal gives, so that an agent whose path is blocked
-            # but who still moves is not turned (a second controller evaluation per step)
+            # action toward the agent's own goal gives, so that an agent whose path other
+            # agents block but who still moves is not turned (a second controller evaluation
+            # per step); obstacles turn it whenever they block, as before the gate
             action = self.inner(weights, state, params)
             velocity = (env.dynamics(state.agents, action, params)[:, :2]
                         - state.agents[:, :2]) / params.dt
         else:
             velocity = embedding[:, 2:4] if embedding.shape[1] >= 4 else None
-        goals = detour_goals(state, params, self.config, velocity, pressed_stalls=from_action)
+        goals = detour_goals(state, params, self.config, velocity,
+                             obstacles_always=from_action)
         return self.inner(weights, state._replace(goals=goals), params)
 
 
