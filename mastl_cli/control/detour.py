@@ -215,7 +215,10 @@ class Detouring:
         # every env's edge features are [x, y] or [x, y, vx, vy] (mastl_cli.envs)
         env = self.inner.env
         embedding = env.edge_embedding(state.agents)
-        from_action = embedding.shape[1] < 4 and self.config.stall_speed is not None
+        # without agents as blockers obstacles turn it whenever they block, so no velocity
+        # is needed then and the second evaluation is skipped
+        from_action = (embedding.shape[1] < 4 and self.config.stall_speed is not None
+                       and self.config.agent_clearance is not None)
         if from_action:
             # no velocity in the state (the single integrator): the one the controller's
             # action toward the agent's own goal gives, so that an agent whose path other
